@@ -1,0 +1,493 @@
+r"""The agent's stage problem: a matrix game against nature's interaction set.
+
+At a state, agent i with stage payoffs M (its own actions × the others' joint actions) mixes x ∈ Δ(A_i) and nature
+picks the others' joint action distribution q within the interaction set U(ν, ρ) of Eq. 8 (ν = π_{−i}(· | s)):
+
+.. math::
+
+    v = \max_{x \in \Delta} \min_{q \in U(\nu, \rho)} x^\top M q
+      = \min_{q \in U(\nu, \rho)} \max_k (Mq)_k \qquad \text{(minimax: both sets convex and compact)}.
+
+The definition as a convex program (:func:`solve_stage_cvxpy`): min_{q ∈ U, t} t s.t. Mq ≤ t·1, x being the
+multiplier of the constraint.
+
+Fast reformulation (:func:`solve_stage`). Writing the set as a KL ball of radius r around a base m (see
+:mod:`are_ref.worst_case`) and dualising the inner minimum,
+
+.. math::
+
+    v = \max_{x \in \Delta,\, \lambda \ge 0} F(x, \lambda), \qquad
+    F(x, \lambda) = -\lambda \log \mathbb{E}_m e^{-(M^\top x)/\lambda} - \lambda r,
+
+a smooth jointly concave problem in k + 1 variables (F is the perspective of a concave function of a linear map).
+Its derivatives, with q the Gibbs tilt of m at costs Mᵀx and temperature λ:
+∇ₓF = M q, ∂_λ F = KL(q ‖ m) − r, ∇²F = −(1/λ) J Cov_q Jᵀ with J = [M; −(Mᵀx)ᵀ/λ].
+We follow the central path of max t·F + Σ log x_k + log λ s.t. Σ x = 1 by damped Newton steps in scaled variables
+(x_k, λ multiply the step, which makes the Newton systems well conditioned near the boundary), batched over all
+stage games at once, up to t = (k + 1)/ε. Every point of the central path is suboptimal by at most (k + 1)/t.
+
+Certificate. For the returned x the closed-form inner problem gives the *primal bound* v_lo = min_{q ∈ U} xᵀMq (the
+value x guarantees) and its minimiser q; the *dual bound* v_hi = max_k (Mq)_k is what the best pure action earns
+against that feasible q. Then v_lo ≤ v ≤ v_hi and ``gap = v_hi − v_lo`` bounds the error of both the value and x.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from are_ref.entropy import kl_divergence
+from are_ref.spec import check_family
+from are_ref.worst_case import _base_and_radius, _solve_clarabel, _tilt, set_divergence, worst_case
+
+__all__ = ["StageResult", "solve_stage", "solve_stage_cvxpy", "STAGE_TOL"]
+
+#: Target accuracy of the fast stage solver, relative to the range of M: gap ≤ STAGE_TOL · (max M − min M).
+STAGE_TOL = 1e-9
+
+
+@dataclass(frozen=True)
+class StageResult:
+    """Solution of a batch of stage problems max_x min_{q ∈ U} xᵀ M q.
+
+    Attributes
+    ----------
+    value : (...,) float64
+        The primal bound min_{q ∈ U} xᵀMq at the returned x: the value x guarantees.
+    x : (..., k) float64
+        The agent's (mixed) maximiser.
+    q : (..., n) float64
+        Nature's worst-case response to x (in the set).
+    dual_bound : (...,) float64
+        max_k (M q̂)_k for a feasible q̂ (``dual_q``): no x earns more than this against q̂, so the true value
+        lies in [value, dual_bound].
+    dual_q : (..., n) float64
+        The feasible q̂ certifying the dual bound (nature's minimax strategy up to the gap). It differs from
+        ``q`` where nature's response to x is not unique (ties in xᵀM at the optimum).
+    iterations : int
+        Newton iterations used (summed over stages; the batch's slowest row).
+    """
+
+    value: NDArray[np.float64]
+    x: NDArray[np.float64]
+    q: NDArray[np.float64]
+    dual_bound: NDArray[np.float64]
+    dual_q: NDArray[np.float64]
+    iterations: int
+
+    @property
+    def primal_bound(self) -> NDArray[np.float64]:
+        return self.value
+
+    @property
+    def gap(self) -> NDArray[np.float64]:
+        """dual_bound − value ≥ 0: the duality gap certificate."""
+        return self.dual_bound - self.value
+
+
+def _prepare_stage(
+    M: ArrayLike, nominal_q: ArrayLike, radius: ArrayLike
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], tuple[int, ...]]:
+    Ma = np.asarray(M, dtype=np.float64)
+    nu = np.asarray(nominal_q, dtype=np.float64)
+    if Ma.ndim < 2:
+        raise ValueError(f"M must have shape (..., k, n) (own actions × others' joint actions); got {Ma.shape}")
+    if nu.ndim < 1 or nu.shape[-1] != Ma.shape[-1]:
+        raise ValueError(f"nominal_q must have shape (..., {Ma.shape[-1]}) to match M {Ma.shape}; got {nu.shape}")
+    k, n = Ma.shape[-2:]
+    if k == 0 or n == 0:
+        raise ValueError(f"M has an empty action axis: shape {Ma.shape}")
+    if not np.all(np.isfinite(Ma)):
+        idx = np.argwhere(~np.isfinite(Ma))[0]
+        raise ValueError(f"M has a non-finite entry at index {tuple(int(i) for i in idx)}")
+    try:
+        lead = np.broadcast_shapes(Ma.shape[:-2], nu.shape[:-1], np.shape(radius))
+    except ValueError as err:
+        raise ValueError(
+            f"batch shapes do not broadcast: M {Ma.shape[:-2]}, nominal_q {nu.shape[:-1]}, radius {np.shape(radius)}"
+        ) from err
+    M2 = np.broadcast_to(Ma, (*lead, k, n)).reshape(-1, k, n)
+    nu2 = np.broadcast_to(nu, (*lead, n)).reshape(-1, n)
+    r2 = np.broadcast_to(np.asarray(radius, dtype=np.float64), lead).reshape(-1)
+    return M2, nu2, r2, lead
+
+
+def solve_stage(
+    M: ArrayLike,
+    nominal_q: ArrayLike,
+    radius: ArrayLike,
+    family: str,
+    *,
+    solver: str = "fast",
+    tol: float = STAGE_TOL,
+) -> StageResult:
+    """max_{x ∈ Δ} min_{q ∈ U(ν, ρ)} xᵀ M q for a batch of stage games (Eq. 13's inner max-min at one state).
+
+    Parameters
+    ----------
+    M : array (..., k, n) float64
+        Stage payoffs of the maximising agent: rows its own actions, columns the others' joint actions.
+    nominal_q : array (..., n) float64
+        Nominal distribution ν of the others' joint action (rows on the simplex).
+    radius : float or array broadcastable to (...,)
+        ρ ≥ 0 of the family's set.
+    family : "entropy" or "kl".
+    solver : "fast" (batched central-path Newton, see the module docstring) or "cvxpy" (the definition).
+    tol : float
+        Target gap relative to the range of M (fast solver).
+
+    Returns
+    -------
+    StageResult with the certificate ``gap`` (≤ tol · range(M) on success).
+    """
+    check_family(family)
+    if solver == "cvxpy":
+        return solve_stage_cvxpy(M, nominal_q, radius, family)
+    if solver != "fast":
+        raise ValueError(f"unknown solver {solver!r}: expected 'fast' or 'cvxpy'")
+    if not (np.isfinite(tol) and tol > 0):
+        raise ValueError(f"tol must be positive, got {tol!r}")
+    M2, nu2, r2, lead = _prepare_stage(M, nominal_q, radius)
+    # validates nominal_q rows and radius (shape-compatible call on the first column)
+    worst_case(M2[:, 0, :], nu2, r2, family)
+    B, k, n = M2.shape
+    m, r = _base_and_radius(nu2, r2, family)
+
+    lo = M2.min(axis=(1, 2))
+    rng = M2.max(axis=(1, 2)) - lo
+    scale = np.where(rng > 0, rng, 1.0)
+    Ms = (M2 - lo[:, None, None]) / scale[:, None, None]
+
+    x = np.full((B, k), 1.0 / k)
+    iters = 0
+    path = (k > 1) & (rng > 0)
+    zero = r <= 0.0  # q is pinned at m: best pure replies to m
+    if np.any(zero):
+        pay = np.einsum("bkn,bn->bk", Ms[zero], m[zero])
+        best = pay >= pay.max(axis=1, keepdims=True) - 1e-15
+        x[zero] = best / best.sum(axis=1, keepdims=True)
+    # nature's response to x in closed form: the primal bound
+    inner = worst_case(np.einsum("bkn,bk->bn", M2, x), nu2, r2, family)
+    q_cert = inner.p.copy()
+    q_cert[zero] = m[zero]
+    run = path & ~zero
+    if np.any(run):
+        x_run, q_run, iters = _central_path(Ms[run], m[run], r[run], tol)
+        x[run] = x_run
+        inner = worst_case(np.einsum("bkn,bk->bn", M2, x), nu2, r2, family)
+        # Candidates for the certifying q̂, each feasible: nature's closed-form response to x (exactly in the
+        # set; tight where that response is unique), and the agent's path's Gibbs tilt where it is in the set.
+        q_cert = inner.p.copy()
+        upper = np.max(np.einsum("bkn,bn->bk", M2, q_cert), axis=1)
+        q_path = q_cert.copy()
+        q_path[run] = q_run
+        feasible = run & (kl_divergence(q_path, m) <= r)
+        upper_path = np.max(np.einsum("bkn,bn->bk", M2, q_path), axis=1)
+        better = feasible & (upper_path < upper)
+        q_cert[better] = q_path[better]
+        # Where neither closes the gap (the response is not unique and the tilt is inaccurate as λ → 0),
+        # follow nature's own central path.
+        upper = np.max(np.einsum("bkn,bn->bk", M2, q_cert), axis=1)
+        miss = run & ((upper - inner.value) > 0.5 * tol * rng)
+        if np.any(miss):
+            q_miss, iters_q = _nature_path(Ms[miss], m[miss], r[miss], tol)
+            q_cert[miss] = q_miss
+            iters += iters_q
+    # the dual bound: the best pure reply to a feasible q (the central path's, or the response itself)
+    upper = np.max(np.einsum("bkn,bn->bk", M2, q_cert), axis=1)
+    return StageResult(
+        value=inner.value.reshape(lead),
+        x=x.reshape(*lead, k),
+        q=inner.p.reshape(*lead, n),
+        dual_bound=upper.reshape(lead),
+        dual_q=q_cert.reshape(*lead, n),
+        iterations=iters,
+    )
+
+
+def _barrier(
+    Ms: NDArray[np.float64],
+    logm: NDArray[np.float64],
+    supp: NDArray[np.bool_],
+    r: NDArray[np.float64],
+    x: NDArray[np.float64],
+    lam: NDArray[np.float64],
+    t: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """ψ = t·F(x, λ) + Σ log x + log λ, and the tilt q, log Z, KL(q ‖ m) at (x, λ)."""
+    c = np.clip((x[:, None, :] @ Ms)[:, 0, :], 0.0, 1.0)
+    q, logz, kl, _ = _tilt(c, logm, supp, 1.0 / lam)
+    F = -lam * logz - lam * r
+    with np.errstate(divide="ignore", invalid="ignore"):
+        psi = t * F + np.sum(np.log(x), axis=1) + np.log(lam)
+    psi = np.where(np.all(x > 0, axis=1) & (lam > 0), psi, -np.inf)
+    return psi, q, c, kl
+
+
+def _central_path(
+    Ms: NDArray[np.float64], m: NDArray[np.float64], r: NDArray[np.float64], tol: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64], int]:
+    """Follow the central path of max F(x, λ) over Δ × (0, ∞) for scaled payoffs Ms ∈ [0, 1].
+
+    Returns x, the path's q (the Gibbs tilt at the final (x, λ): feasible, since on the central path
+    KL(q ‖ m) = r − 1/(tλ) < r, and it converges to nature's minimax q), and the Newton iteration count.
+    """
+    B, k, n = Ms.shape
+    supp = m > 0
+    with np.errstate(divide="ignore"):
+        logm = np.where(supp, np.log(m), -np.inf)
+    x = np.full((B, k), 1.0 / k)
+    # start λ at the inner problem's multiplier for uniform x (scaled units), kept in a sane range
+    wc = worst_case(np.einsum("bkn,bk->bn", Ms, x), m, r, "kl")
+    lam = np.where(np.isfinite(wc.multiplier) & (wc.multiplier > 0), wc.multiplier, 1.0)
+    lam = np.clip(lam, 1e-6, 1e6)
+    t = np.full(B, 1.0)
+    t_final = (k + 1) / (0.1 * tol)
+    mu = 16.0
+    total = 0
+    active = np.ones(B, dtype=bool)
+    for _stage in range(200):
+        for _newton in range(60):
+            a = active
+            if not np.any(a):
+                break
+            total += 1
+            xa, la, ta = x[a], lam[a], t[a]
+            Ma, lm, sp, ra = Ms[a], logm[a], supp[a], r[a]
+            psi, q, c, kl = _barrier(Ma, lm, sp, ra, xa, la, ta)
+            # gradient and Hessian of ψ
+            g = np.concatenate([ta[:, None] * (Ma @ q[:, :, None])[:, :, 0] + 1.0 / xa,
+                                (ta * (kl - ra) + 1.0 / la)[:, None]], axis=1)
+            J = np.concatenate([Ma, -(c / la[:, None])[:, None, :]], axis=1)  # (b, k+1, n)
+            Jq = (J @ q[:, :, None])[:, :, 0]
+            A = J - Jq[:, :, None]
+            H = -(ta / la)[:, None, None] * ((A * q[:, None, :]) @ A.transpose(0, 2, 1))
+            diag = np.concatenate([1.0 / xa**2, (1.0 / la**2)[:, None]], axis=1)
+            ii = np.arange(k + 1)
+            H[:, ii, ii] -= diag
+            # scaled variables: step = D·e with D = diag(x, λ)
+            D = np.concatenate([xa, la[:, None]], axis=1)
+            Hs = D[:, :, None] * H * D[:, None, :]
+            gs = D * g
+            eq = np.concatenate([xa, np.zeros((xa.shape[0], 1))], axis=1)  # Σ dx = 0 in scaled form
+            K = np.zeros((xa.shape[0], k + 2, k + 2))
+            K[:, : k + 1, : k + 1] = Hs
+            K[:, : k + 1, k + 1] = eq
+            K[:, k + 1, : k + 1] = eq
+            rhs = np.concatenate([-gs, np.zeros((xa.shape[0], 1))], axis=1)
+            try:
+                sol = np.linalg.solve(K, rhs[:, :, None])[:, :, 0]
+            except np.linalg.LinAlgError:
+                sol = np.stack([np.linalg.lstsq(K[i], rhs[i], rcond=None)[0] for i in range(K.shape[0])])
+            e = sol[:, : k + 1]
+            # Newton decrement² = gᵀe = −eᵀHe on the constraint's null space; the quadratic form avoids the
+            # cancellation in gᵀe, whose entries grow like t
+            dec = -(e[:, None, :] @ Hs @ e[:, :, None])[:, 0, 0]
+            # centring accuracy: loose on intermediate stages, tight on the last
+            converged = dec <= np.where(ta >= t_final, 1e-12, 1e-3)
+            # fraction-to-boundary on the scaled step: 1 + e_j > 0
+            with np.errstate(divide="ignore", invalid="ignore"):
+                smax = np.min(np.where(e < 0, -0.99 / e, np.inf), axis=1)
+            s = np.minimum(1.0, smax)
+            # inside the quadratic-convergence region take the (feasible) Newton step as it is: an Armijo test
+            # on t·F would compare numbers of size t at a resolution t·1e-16, which fails for large t
+            quad = ~converged & (dec < 0.25)
+            if np.any(quad):
+                qi = np.flatnonzero(quad)
+                xn = xa[qi] * (1.0 + s[qi, None] * e[qi, :k])
+                xa[qi] = xn / xn.sum(axis=1, keepdims=True)
+                la[qi] = la[qi] * (1.0 + s[qi] * e[qi, k])
+            accept = converged | quad
+            for _ls in range(60):
+                todo = ~accept
+                if not np.any(todo):
+                    break
+                xn = xa[todo] * (1.0 + s[todo, None] * e[todo, :k])
+                xn = xn / xn.sum(axis=1, keepdims=True)
+                ln = la[todo] * (1.0 + s[todo] * e[todo, k])
+                psin, _, _, _ = _barrier(Ma[todo], lm[todo], sp[todo], ra[todo], xn, ln, ta[todo])
+                ok = psin >= psi[todo] + 0.01 * s[todo] * dec[todo]
+                ok |= s[todo] < 1e-12
+                idx = np.flatnonzero(todo)
+                acc_i = idx[ok]
+                xa[acc_i] = xn[ok]
+                la[acc_i] = ln[ok]
+                accept[acc_i] = True
+                s[idx[~ok]] *= 0.5
+            x[a], lam[a] = xa, la
+            sub = np.flatnonzero(a)
+            stage_done = converged
+            # a row finished its centring step: leave the Newton loop for it this stage
+            active[sub[stage_done]] = False
+        # next barrier stage
+        finished = t >= t_final
+        if np.all(finished):
+            break
+        t = np.where(finished, t, t * mu)
+        active = ~finished
+    _, q, _, _ = _barrier(Ms, logm, supp, r, x, lam, t)
+    return x / x.sum(axis=1, keepdims=True), q, total
+
+
+def _nature_path(
+    Ms: NDArray[np.float64], m: NDArray[np.float64], r: NDArray[np.float64], tol: float
+) -> tuple[NDArray[np.float64], int]:
+    """Nature's side: the central path of min_{q, s} s s.t. Mq ≤ s·1, KL(q ‖ m) ≤ r, q ∈ Δ(supp m).
+
+    Barrier τ·s − Σ_k log(s − (Mq)_k) − log(r − KL(q ‖ m)) − Σ_j log q_j, damped Newton in the scaled variable
+    q_j(1 + e_j). Its q is feasible by construction and accurate where the agent's path is not (when the KL
+    constraint is nearly slack, q read off the agent's path is exponentially sensitive to x). Requires r > 0.
+    """
+    B, k, n = Ms.shape
+    supp = m > 0
+    ns = supp.sum(axis=1)
+    with np.errstate(divide="ignore"):
+        logm = np.where(supp, np.log(m), 0.0)
+    q = m.copy()
+    s = np.max(np.einsum("bkn,bn->bk", Ms, q), axis=1) + 1.0
+    tau = np.full(B, 1.0)
+    tau_final = (k + ns + 2) / (0.1 * tol)
+    total = 0
+
+    def barrier(q: NDArray[np.float64], s: NDArray[np.float64], sel: NDArray[np.intp]) -> NDArray[np.float64]:
+        sig = s[:, None] - np.einsum("bkn,bn->bk", Ms[sel], q)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lq = np.where(supp[sel], np.log(np.where(supp[sel], q, 1.0)), 0.0)
+            D = np.sum(np.where(supp[sel], q * (lq - logm[sel]), 0.0), axis=1)
+            val = tau[sel] * s - np.sum(np.log(sig), axis=1) - np.log(r[sel] - D) - np.sum(lq, axis=1)
+        ok = np.all(sig > 0, axis=1) & (D < r[sel]) & np.all(np.where(supp[sel], q > 0, True), axis=1)
+        return np.where(ok, val, np.inf)
+
+    active = np.ones(B, dtype=bool)
+    for _stage in range(200):
+        for _newton in range(60):
+            sel = np.flatnonzero(active)
+            if sel.size == 0:
+                break
+            total += 1
+            qa, sa, Ma, sp, ta = q[sel], s[sel], Ms[sel], supp[sel], tau[sel]
+            sig = sa[:, None] - np.einsum("bkn,bn->bk", Ma, qa)
+            lq = np.where(sp, np.log(np.where(sp, qa, 1.0)), 0.0)
+            D = np.sum(np.where(sp, qa * (lq - logm[sel]), 0.0), axis=1)
+            slackD = r[sel] - D
+            gD = np.where(sp, lq - logm[sel] + 1.0, 0.0)
+            w = 1.0 / sig  # (b, k)
+            w2 = w * w
+            gq = np.einsum("bkn,bk->bn", Ma, w) + gD / slackD[:, None] - np.where(sp, 1.0 / qa, 0.0)
+            gs = ta - w.sum(axis=1)
+            Hqq = (Ma * w2[:, :, None]).transpose(0, 2, 1) @ Ma
+            Hqq += (gD[:, :, None] * gD[:, None, :]) / (slackD**2)[:, None, None]
+            dq = np.where(sp, 1.0 / qa / slackD[:, None] + 1.0 / qa**2, 1.0)
+            Hqq = Hqq + np.einsum("bn,nj->bnj", dq, np.eye(n))
+            Hsq = -np.einsum("bkn,bk->bn", Ma, w2)
+            Hss = w2.sum(axis=1)
+            # scaled variables: dq_j = q_j e_j (off the support: fixed at 0), ds unscaled
+            Dq = np.where(sp, qa, 0.0)
+            K = np.zeros((sel.size, n + 2, n + 2))
+            K[:, :n, :n] = Dq[:, :, None] * Hqq * Dq[:, None, :]
+            K[:, :n, n] = Dq * Hsq
+            K[:, n, :n] = Dq * Hsq
+            K[:, n, n] = Hss
+            K[:, :n, n + 1] = Dq
+            K[:, n + 1, :n] = Dq
+            off = ~sp
+            K[:, :n, :n] += np.einsum("bn,nj->bnj", off.astype(float), np.eye(n))
+            rhs = np.concatenate([-Dq * gq, -gs[:, None], np.zeros((sel.size, 1))], axis=1)
+            sol = np.linalg.solve(K, rhs[:, :, None])[:, :, 0]
+            e, ds = np.where(sp, sol[:, :n], 0.0), sol[:, n]
+            full = np.concatenate([e, ds[:, None]], axis=1)
+            Kh = K[:, : n + 1, : n + 1].copy()
+            Kh[:, :n, :n] -= np.einsum("bn,nj->bnj", off.astype(float), np.eye(n))
+            dec = np.einsum("bi,bij,bj->b", full, Kh, full)  # = −gᵀ(step): the same cancellation-free form
+            converged = dec <= np.where(ta >= tau_final[sel], 1e-12, 1e-3)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                smax = np.min(np.where(e < 0, -0.99 / e, np.inf), axis=1)
+                # keep s − (Mq)_k > 0 along the step as well (fraction to the boundary)
+                dsig = ds[:, None] - np.einsum("bkn,bn->bk", Ma, Dq * e)
+                smax = np.minimum(smax, np.min(np.where(dsig < 0, -0.99 * sig / dsig, np.inf), axis=1))
+            step = np.minimum(1.0, smax)
+            quad = ~converged & (dec < 0.25)
+            if np.any(quad):
+                qi = np.flatnonzero(quad)
+                qn = qa[qi] * (1.0 + step[qi, None] * e[qi])
+                qn = qn / qn.sum(axis=1, keepdims=True)
+                sn = sa[qi] + step[qi] * ds[qi]
+                fine = np.isfinite(barrier(qn, sn, sel[qi]))
+                qa[qi[fine]], sa[qi[fine]] = qn[fine], sn[fine]
+                quad[qi[~fine]] = False
+            f0 = barrier(qa, sa, sel)
+            accept = converged | quad
+            for _ls in range(60):
+                todo = np.flatnonzero(~accept)
+                if todo.size == 0:
+                    break
+                qn = qa[todo] * (1.0 + step[todo, None] * e[todo])
+                qn = qn / qn.sum(axis=1, keepdims=True)
+                sn = sa[todo] + step[todo] * ds[todo]
+                fn = barrier(qn, sn, sel[todo])
+                ok = (fn <= f0[todo] - 0.01 * step[todo] * dec[todo]) | (step[todo] < 1e-12)
+                qa[todo[ok]] = qn[ok]
+                sa[todo[ok]] = sn[ok]
+                accept[todo[ok]] = True
+                step[todo[~ok]] *= 0.5
+            q[sel], s[sel] = qa, sa
+            active[sel[converged]] = False
+        finished = tau >= tau_final
+        if np.all(finished):
+            break
+        tau = np.where(finished, tau, tau * 16.0)
+        active = ~finished
+    return q, total
+
+
+def solve_stage_cvxpy(M: ArrayLike, nominal_q: ArrayLike, radius: ArrayLike, family: str) -> StageResult:
+    """Reference: min_{q ∈ U(ν, ρ), t} t s.t. Mq ≤ t·1 as a CLARABEL program per stage game; x from the duals.
+
+    The set is written from its definition (entropy: Σ entr(q) ≥ H(ν) − ρ; kl: Σ rel_entr(q_S, ν_S) ≤ ρ).
+    """
+    import cvxpy as cp
+
+    from are_ref.entropy import shannon_entropy
+
+    check_family(family)
+    M2, nu2, r2, lead = _prepare_stage(M, nominal_q, radius)
+    B, k, n = M2.shape
+    xs = np.empty((B, k))
+    qs = np.empty((B, n))
+    vals = np.empty(B)
+    for b in range(B):
+        lo = float(M2[b].min())
+        sc = max(float(np.ptp(M2[b])), 1e-300)
+        Mb = (M2[b] - lo) / sc
+        q = cp.Variable(n, nonneg=True)
+        tv = cp.Variable()
+        cons = [cp.sum(q) == 1]
+        if family == "entropy":
+            cons.append(cp.sum(cp.entr(q)) >= float(shannon_entropy(nu2[b])) - r2[b])
+        else:
+            s = nu2[b] > 0
+            if not np.all(s):
+                cons.append(q[np.flatnonzero(~s)] == 0)
+            cons.append(cp.sum(cp.rel_entr(q[np.flatnonzero(s)], nu2[b][s])) <= r2[b])
+        pay = Mb @ q <= tv
+        prob = cp.Problem(cp.Minimize(tv), [*cons, pay])
+        _solve_clarabel(prob)
+        if q.value is None:
+            raise RuntimeError(f"cvxpy/CLARABEL failed on stage game {b}: status {prob.status}")
+        xv = np.clip(np.asarray(pay.dual_value, dtype=np.float64), 0.0, None)
+        xs[b] = xv / xv.sum() if xv.sum() > 0 else np.full(k, 1.0 / k)
+        qv = np.clip(np.asarray(q.value, dtype=np.float64), 0.0, None)
+        qs[b] = qv / qv.sum()
+        vals[b] = lo + sc * float(prob.value)
+    _ = set_divergence  # the set's definition is the constraint above
+    upper = np.max(np.einsum("bkn,bn->bk", M2, qs), axis=1)
+    return StageResult(
+        value=vals.reshape(lead),
+        x=xs.reshape(*lead, k),
+        q=qs.reshape(*lead, n),
+        dual_bound=upper.reshape(lead),
+        dual_q=qs.reshape(*lead, n),
+        iterations=0,
+    )

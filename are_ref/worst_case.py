@@ -1,0 +1,419 @@
+r"""The inner problem: nature's worst case of a linear cost over an uncertainty set.
+
+For a nominal distribution ν on n categories, a radius ρ ≥ 0 and a cost vector c,
+
+.. math::
+
+    \underline{v}(c) = \min_{p \in U(\nu, \rho)} c \cdot p, \qquad
+    U_{\text{entropy}} = \{p \in \Delta : H(\nu) - H(p) \le \rho\} \;(\text{Eq. 8, 9}), \qquad
+    U_{\text{kl}} = \{p \in \Delta : \mathrm{KL}(p \| \nu) \le \rho\}.
+
+Both sets are KL balls around a *base* measure m:
+
+- kl: m = ν, radius r = ρ;
+- entropy: m = uniform u, radius r = ρ + log n − H(ν), because H(ν) − H(p) ≤ ρ ⇔ KL(p ‖ u) ≤ ρ + log n − H(ν).
+
+so one solver serves both (:func:`worst_case`). Over a KL ball the minimiser is the Gibbs tilt of the base,
+
+.. math::
+
+    p_\beta \propto m \, e^{-\beta c}, \qquad \mathrm{KL}(p_\beta \| m) = r,
+
+(β = 1/λ, with λ the multiplier of the divergence constraint), and the Lagrange dual is
+
+.. math::
+
+    \underline{v}(c) = \max_{\lambda \ge 0} \; -\lambda \log \mathbb{E}_m e^{-c/\lambda} - \lambda r
+    \quad\big(\text{entropy: } \max_{\lambda\ge0} \lambda h - \lambda \log \textstyle\sum_i e^{-c_i/\lambda},
+    \; h = H(\nu) - \rho\big).
+
+KL(p_β ‖ m) increases in β from 0 (β = 0) to −log m(argmin c) (β → ∞), with d KL/dβ = β Var_{p_β}(c), so the
+single scalar β is found by a safeguarded Newton iteration on log KL as a function of log β, kept inside a bracket
+that bisection shrinks whenever Newton leaves it. Edge cases are closed-form:
+
+- r ≥ −log m(argmin c) (for entropy: h ≤ log |argmin c|): p = m restricted to the argmin set, λ = 0;
+- r = 0: p = m (kl at ρ = 0 returns the nominal), λ = ∞;
+- constant costs (over the support of m): p = m.
+
+Costs are shifted by their minimum and scaled by their range before solving, which makes the method invariant to
+affine changes of c (costs of size 1e6 are as accurate as costs of size 1) and keeps every exponent ≤ 0.
+
+The definition, written directly as the convex program, is :func:`worst_case_cvxpy` (CLARABEL); the tests check the
+two against each other.
+
+References: Nilim & El Ghaoui (2005), Iyengar (2005) for the KL-ball dual; Hu & Hong (2013) "Kullback-Leibler
+divergence constrained distributionally robust optimization" for the Gibbs form.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from are_ref.entropy import kl_divergence, shannon_entropy
+from are_ref.spec import check_family
+
+__all__ = [
+    "WorstCaseResult",
+    "worst_case",
+    "worst_case_cvxpy",
+    "set_divergence",
+    "in_set",
+    "SET_ATOL",
+    "DIVERGENCE_RTOL",
+]
+
+#: Absolute tolerance on simplex rows accepted as nominal distributions.
+SET_ATOL = 1e-9
+#: Relative accuracy of the divergence of the returned p against the radius: |D(p) − r| ≤ DIVERGENCE_RTOL·r.
+DIVERGENCE_RTOL = 1e-11
+
+_U_LO, _U_HI = -40.0, 40.0  # bracket on u = log β for costs scaled to [0, 1]
+_MAX_ITER = 200
+
+
+@dataclass(frozen=True)
+class WorstCaseResult:
+    """Nature's worst case of a linear cost, one entry per row of the batch.
+
+    Attributes
+    ----------
+    value : (...,) float64
+        c·p at the returned minimiser p (the primal value).
+    p : (..., n) float64
+        The minimiser, on the simplex and in the set up to :data:`DIVERGENCE_RTOL`.
+    dual : (...,) float64
+        The Lagrange dual bound at the returned multiplier: a lower bound on the true minimum.
+    multiplier : (...,) float64
+        λ ≥ 0, the multiplier of the divergence constraint (0 when the constraint is slack, inf at radius 0).
+    slack : (...,) float64
+        Radius minus divergence of p (for entropy: ρ − (H(ν) − H(p))); ≥ 0 means p is in the set.
+    """
+
+    value: NDArray[np.float64]
+    p: NDArray[np.float64]
+    dual: NDArray[np.float64]
+    multiplier: NDArray[np.float64]
+    slack: NDArray[np.float64]
+
+    @property
+    def gap(self) -> NDArray[np.float64]:
+        """value − dual: the certificate. Nonnegative up to rounding when p is feasible; 0 at the optimum."""
+        return self.value - self.dual
+
+
+def set_divergence(p: ArrayLike, nominal: ArrayLike, family: str) -> NDArray[np.float64]:
+    """The divergence that defines the set (the definition, not the reformulation).
+
+    entropy: H(ν) − H(p) (Eq. 8, 9); kl: KL(p ‖ ν). Shapes (..., n), broadcast; returns (...,).
+    """
+    check_family(family)
+    if family == "entropy":
+        return shannon_entropy(nominal) - shannon_entropy(p)
+    return kl_divergence(p, nominal)
+
+
+def in_set(p: ArrayLike, nominal: ArrayLike, radius: ArrayLike, family: str, atol: float = 1e-9) -> NDArray:
+    """Membership test: p on the simplex and divergence ≤ radius + atol, row by row."""
+    p = np.asarray(p, dtype=np.float64)
+    simplex = (np.all(p >= -atol, axis=-1)) & (np.abs(p.sum(axis=-1) - 1.0) <= atol)
+    return simplex & (set_divergence(np.clip(p, 0, None), nominal, family) <= np.asarray(radius) + atol)
+
+
+# --------------------------------------------------------------------------------------------------------------
+# input checking
+
+
+def _prepare(
+    costs: ArrayLike, nominal: ArrayLike, radius: ArrayLike
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], tuple[int, ...]]:
+    c = np.asarray(costs, dtype=np.float64)
+    nu = np.asarray(nominal, dtype=np.float64)
+    if c.ndim == 0 or nu.ndim == 0:
+        raise ValueError("costs and nominal need a category axis (last axis); got a scalar")
+    if c.shape[-1] != nu.shape[-1]:
+        raise ValueError(f"costs have {c.shape[-1]} categories but nominal has {nu.shape[-1]}")
+    if c.shape[-1] == 0:
+        raise ValueError("the category axis is empty (n = 0)")
+    try:
+        lead = np.broadcast_shapes(c.shape[:-1], nu.shape[:-1], np.shape(radius))
+    except ValueError as err:
+        raise ValueError(
+            f"batch shapes do not broadcast: costs {c.shape[:-1]}, nominal {nu.shape[:-1]}, "
+            f"radius {np.shape(radius)}"
+        ) from err
+    if not np.all(np.isfinite(c)):
+        idx = np.argwhere(~np.isfinite(c))[0]
+        raise ValueError(f"costs has a non-finite entry at index {tuple(int(i) for i in idx)}")
+    if not np.all(np.isfinite(nu)) or np.any(nu < 0):
+        idx = np.argwhere(~(np.isfinite(nu) & (nu >= 0)))[0]
+        raise ValueError(f"nominal has a negative or non-finite entry at index {tuple(int(i) for i in idx)}")
+    sums = nu.sum(axis=-1)
+    bad = np.abs(sums - 1.0) > SET_ATOL
+    if np.any(bad):
+        idx = np.argwhere(np.atleast_1d(bad))[0]
+        raise ValueError(
+            f"nominal row {tuple(int(i) for i in idx)} sums to {np.atleast_1d(sums)[tuple(idx)]!r}, "
+            f"not 1 (tolerance {SET_ATOL:g})"
+        )
+    r = np.asarray(radius, dtype=np.float64)
+    if not np.all(np.isfinite(r)) or np.any(r < 0):
+        raise ValueError(f"radius must be finite and ≥ 0, got {radius!r}")
+    n = c.shape[-1]
+    c2 = np.broadcast_to(c, (*lead, n)).reshape(-1, n)
+    nu2 = np.broadcast_to(nu, (*lead, n)).reshape(-1, n)
+    r2 = np.broadcast_to(r, lead).reshape(-1)
+    return c2, nu2, r2, lead
+
+
+def _base_and_radius(
+    nu: NDArray[np.float64], rho: NDArray[np.float64], family: str
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The KL ball (base m, radius r) equal to the family's set."""
+    if family == "kl":
+        return nu, rho
+    n = nu.shape[-1]
+    # H(ν) − H(p) ≤ ρ ⇔ KL(p ‖ u) ≤ ρ + log n − H(ν)
+    r = rho + np.log(n) - shannon_entropy(nu)
+    return np.full_like(nu, 1.0 / n), np.maximum(r, 0.0)
+
+
+# --------------------------------------------------------------------------------------------------------------
+# the Gibbs tilt and its scalar equation
+
+
+def _phi(x: NDArray[np.float64]) -> NDArray[np.float64]:
+    """φ(x) = x eˣ − (eˣ − 1) = t log t − t + 1 at t = eˣ, accurate for small |x| (series)."""
+    small = np.abs(x) < 1e-3
+    xs = np.where(small, x, 0.0)
+    series = xs * xs * (0.5 + xs * (1.0 / 3.0 + xs * (0.125 + xs / 30.0)))
+    xl = np.where(small, 0.0, x)
+    with np.errstate(under="ignore"):
+        direct = xl * np.exp(xl) - np.expm1(xl)
+    return np.where(small, series, direct)
+
+
+def _tilt(
+    cs: NDArray[np.float64], logm: NDArray[np.float64], supp: NDArray[np.bool_], beta: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Gibbs tilt p ∝ m e^{−βc} of rows with scaled costs cs ∈ [0, 1] on the support.
+
+    Returns p, log Z = log E_m e^{−βc}, D = KL(p ‖ m), and Var_p(c).
+    """
+    b = beta[:, None]
+    m = np.exp(logm)
+    with np.errstate(under="ignore", invalid="ignore"):
+        # log E_m e^{−βc}: log1p/expm1 for small β (no cancellation), log-sum-exp otherwise.
+        small = beta <= 1.0
+        lz_small = np.log1p(np.sum(np.where(supp, m * np.expm1(-b * cs), 0.0), axis=1))
+        a = np.where(supp, logm - b * cs, -np.inf)
+        amax = np.max(a, axis=1, keepdims=True)
+        lz_big = amax[:, 0] + np.log(np.sum(np.exp(a - amax), axis=1))
+        logz = np.where(small, lz_small, lz_big)
+        x = np.where(supp, -b * cs - logz[:, None], 0.0)  # log(p/m)
+        p = np.where(supp, m * np.exp(x), 0.0)
+        p = p / p.sum(axis=1, keepdims=True)
+        # D = Σ p log(p/m); where every |log(p/m)| is small that sum cancels, so use D = Σ m φ(log(p/m))
+        d = np.sum(p * x, axis=1)
+        near = np.max(np.abs(x), axis=1) < 1e-2
+        if np.any(near):
+            d[near] = np.sum(np.where(supp[near], m[near] * _phi(x[near]), 0.0), axis=1)
+        mean = np.sum(p * cs, axis=1)
+        var = np.sum(p * (cs - mean[:, None]) ** 2, axis=1)
+    return p, logz, np.maximum(d, 0.0), var
+
+
+def _solve_beta(
+    cs: NDArray[np.float64], logm: NDArray[np.float64], supp: NDArray[np.bool_], r: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """β > 0 with KL(p_β ‖ m) = r for each row (r strictly inside (0, −log m(argmin))).
+
+    Safeguarded Newton on g(u) = log D(e^u) − log r, g'(u) = β² Var_{p_β}(c) / D, within a bracket [lo, hi]
+    with D(lo) ≤ r ≤ D(hi); a Newton step that leaves the bracket is replaced by bisection.
+    """
+    B = cs.shape[0]
+    m = np.exp(logm)
+    mean_m = np.sum(m * cs, axis=1)
+    var_m = np.sum(m * (cs - mean_m[:, None]) ** 2, axis=1)
+    # small-β expansion D ≈ β² Var_m(c) / 2 as the starting point
+    u = np.clip(0.5 * np.log(2.0 * r / np.maximum(var_m, 1e-300)), _U_LO + 1, _U_HI - 1)
+    lo = np.full(B, _U_LO)
+    hi = np.full(B, _U_HI)
+    done = np.zeros(B, dtype=bool)
+    for _ in range(_MAX_ITER):
+        act = ~done
+        if not np.any(act):
+            break
+        ua = u[act]
+        beta = np.exp(ua)
+        _, _, d, var = _tilt(cs[act], logm[act], supp[act], beta)
+        ra = r[act]
+        below = d <= ra
+        lo_a = np.where(below, ua, lo[act])
+        hi_a = np.where(below, hi[act], ua)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            g = np.log(d) - np.log(ra)
+        ok = np.abs(g) <= 0.1 * DIVERGENCE_RTOL  # relative accuracy of the divergence
+        ok |= (hi_a - lo_a) < 1e-15 * np.maximum(1.0, np.abs(ua))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            gp = beta * beta * var / d
+            un = ua - g / gp
+        bad = ~np.isfinite(un) | (un <= lo_a) | (un >= hi_a)
+        un = np.where(bad, 0.5 * (lo_a + hi_a), un)
+        lo[act], hi[act] = lo_a, hi_a
+        u[act] = np.where(ok, ua, un)
+        done[act] = ok
+    # rows whose bracket never moved off the lower end: r is below D(e^{U_LO}) ~ 1e-35, treat β as 0
+    return np.where(hi <= _U_LO, 0.0, np.exp(u))
+
+
+def _worst_case_rows(
+    c: NDArray[np.float64], m: NDArray[np.float64], r: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], ...]:
+    """Minimise c·p over KL(p ‖ m) ≤ r, row by row. Returns value, p, dual, λ, divergence of p."""
+    B, n = c.shape
+    supp = m > 0
+    big = np.finfo(np.float64).max
+    cmin = np.min(np.where(supp, c, big), axis=1)
+    cmax = np.max(np.where(supp, c, -big), axis=1)
+    rng = cmax - cmin
+    const = rng <= 0
+    scale = np.where(const, 1.0, rng)
+    cs = np.where(supp, (c - cmin[:, None]) / scale[:, None], 0.0)
+    cs = np.clip(cs, 0.0, 1.0)
+    with np.errstate(divide="ignore"):
+        logm = np.where(supp, np.log(m), -np.inf)
+    argmin = supp & (cs == 0.0)
+    m_star = np.sum(np.where(argmin, m, 0.0), axis=1)
+    kl_max = -np.log(m_star)
+
+    p = m.copy()
+    beta = np.zeros(B)
+    corner = ~const & (r >= kl_max)  # the whole argmin set is reachable: λ = 0
+    zero = ~const & ~corner & (r <= 0.0)
+    inner = ~const & ~corner & ~zero
+    if np.any(corner):
+        p[corner] = np.where(argmin[corner], m[corner], 0.0) / m_star[corner, None]
+        beta[corner] = np.inf
+    if np.any(inner):
+        beta[inner] = _solve_beta(cs[inner], logm[inner], supp[inner], r[inner])
+        p_in, _, _, _ = _tilt(cs[inner], logm[inner], supp[inner], beta[inner])
+        p[inner] = p_in
+    mean_s = np.sum(p * cs, axis=1)
+    value = cmin + rng * mean_s
+    # dual bound at λ = 1/β:  −λ log E_m e^{−c/λ} − λ r  (scaled back), limits at β = 0 and β = ∞
+    dual = value.copy()
+    pos = inner & (beta > 0)
+    if np.any(pos):
+        _, logz, _, _ = _tilt(cs[pos], logm[pos], supp[pos], beta[pos])
+        dual[pos] = cmin[pos] + rng[pos] * (-(logz + r[pos]) / beta[pos])
+    dual[corner] = cmin[corner]
+    with np.errstate(divide="ignore"):
+        lam = np.where(beta > 0, rng / np.where(beta > 0, beta, 1.0), np.inf)
+    lam = np.where(const | corner, 0.0, lam)
+    div = kl_divergence(p, m)
+    return value, p, dual, lam, div
+
+
+def worst_case(
+    costs: ArrayLike,
+    nominal: ArrayLike,
+    radius: ArrayLike,
+    family: str,
+    *,
+    solver: str = "fast",
+) -> WorstCaseResult:
+    """min_{p ∈ U(ν, ρ)} c·p for every row of a batch (Eq. 8 / Eq. 9 inner problem).
+
+    Parameters
+    ----------
+    costs : array (..., n), float64, finite.
+    nominal : array (..., n), float64, rows on the simplex (|Σ − 1| ≤ :data:`SET_ATOL`), zeros allowed.
+    radius : float or array broadcastable to (...,), ≥ 0.
+    family : "entropy" or "kl".
+    solver : "fast" (the closed form up to one scalar, vectorised) or "cvxpy" (the definition as a convex
+        program, CLARABEL; slow, for reference).
+
+    Returns
+    -------
+    WorstCaseResult with value, p, dual bound, multiplier and slack, batch shape the broadcast of the inputs'
+    leading shapes.
+    """
+    check_family(family)
+    if solver == "cvxpy":
+        return worst_case_cvxpy(costs, nominal, radius, family)
+    if solver != "fast":
+        raise ValueError(f"unknown solver {solver!r}: expected 'fast' or 'cvxpy'")
+    c, nu, rho, lead = _prepare(costs, nominal, radius)
+    n = c.shape[1]
+    m, r = _base_and_radius(nu, rho, family)
+    value, p, dual, lam, div = _worst_case_rows(c, m, r)
+    slack = r - div  # KL(p‖u) − (log n − H(ν)) = H(ν) − H(p): the same slack for the entropy family
+    return WorstCaseResult(
+        value=value.reshape(lead),
+        p=p.reshape(*lead, n),
+        dual=dual.reshape(lead),
+        multiplier=lam.reshape(lead),
+        slack=slack.reshape(lead),
+    )
+
+
+def _solve_clarabel(prob: object) -> None:
+    """Solve with CLARABEL at tight tolerances, falling back to its defaults if those stall."""
+    import cvxpy as cp
+
+    assert isinstance(prob, cp.Problem)
+    try:
+        prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-11, tol_gap_rel=1e-11, tol_feas=1e-11, max_iter=400)
+    except cp.error.SolverError:
+        prob.solve(solver=cp.CLARABEL)
+
+
+def worst_case_cvxpy(costs: ArrayLike, nominal: ArrayLike, radius: ArrayLike, family: str) -> WorstCaseResult:
+    """Reference: the definition min c·p s.t. p ∈ Δ, divergence(p, ν) ≤ ρ as a CLARABEL conic program.
+
+    entropy: Σ entr(p) ≥ H(ν) − ρ (exponential cone); kl: Σ rel_entr(p_S, ν_S) ≤ ρ on the support S of ν, with p
+    zero off S. One program per row; same shapes and record as :func:`worst_case`. The dual bound is the optimal
+    value reported by the solver's dual (the constraint's multiplier enters ``multiplier``).
+    """
+    import cvxpy as cp
+
+    check_family(family)
+    c, nu, rho, lead = _prepare(costs, nominal, radius)
+    B, n = c.shape
+    values = np.empty(B)
+    ps = np.empty((B, n))
+    lams = np.empty(B)
+    for b in range(B):
+        p = cp.Variable(n, nonneg=True)
+        cons = [cp.sum(p) == 1]
+        if family == "entropy":
+            div_con = cp.sum(cp.entr(p)) >= float(shannon_entropy(nu[b])) - rho[b]
+        else:
+            s = nu[b] > 0
+            if not np.all(s):
+                cons.append(p[np.flatnonzero(~s)] == 0)
+            div_con = cp.sum(cp.rel_entr(p[np.flatnonzero(s)], nu[b][s])) <= rho[b]
+        cons.append(div_con)
+        # costs enter as (c − min c)/scale so that the solver's absolute tolerances mean the same at any scale
+        shift = float(np.min(c[b]))
+        scale = max(float(np.ptp(c[b])), 1e-300)
+        prob = cp.Problem(cp.Minimize(((c[b] - shift) / scale) @ p), cons)
+        _solve_clarabel(prob)
+        if p.value is None:
+            raise RuntimeError(f"cvxpy/CLARABEL failed on row {b}: status {prob.status}")
+        pv = np.clip(np.asarray(p.value, dtype=np.float64), 0.0, None)
+        ps[b] = pv / pv.sum()
+        values[b] = shift + scale * float(prob.value)
+        dv = div_con.dual_value
+        lams[b] = scale * float(dv) if dv is not None else np.nan
+    div = set_divergence(ps, nu, family)
+    return WorstCaseResult(
+        value=values.reshape(lead),
+        p=ps.reshape(*lead, n),
+        dual=values.reshape(lead),
+        multiplier=lams.reshape(lead),
+        slack=(rho - div).reshape(lead),
+    )
