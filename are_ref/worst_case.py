@@ -175,9 +175,10 @@ def _base_and_radius(
     if family == "kl":
         return nu, rho
     n = nu.shape[-1]
-    # H(ν) − H(p) ≤ ρ ⇔ KL(p ‖ u) ≤ ρ + log n − H(ν)
-    r = rho + np.log(n) - shannon_entropy(nu)
-    return np.full_like(nu, 1.0 / n), np.maximum(r, 0.0)
+    u = np.full_like(nu, 1.0 / n)
+    # H(ν) − H(p) ≤ ρ ⇔ KL(p ‖ u) ≤ ρ + log n − H(ν) = ρ + KL(ν ‖ u); the KL form is exactly 0 at ν = u
+    r = rho + kl_divergence(nu, u)
+    return u, np.maximum(r, 0.0)
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -204,7 +205,7 @@ def _tilt(
     """
     b = beta[:, None]
     m = np.exp(logm)
-    with np.errstate(under="ignore", invalid="ignore"):
+    with np.errstate(under="ignore", invalid="ignore", divide="ignore"):
         # log E_m e^{−βc}: log1p/expm1 for small β (no cancellation), log-sum-exp otherwise.
         small = beta <= 1.0
         lz_small = np.log1p(np.sum(np.where(supp, m * np.expm1(-b * cs), 0.0), axis=1))

@@ -1,0 +1,133 @@
+"""The ``are-ref`` command line: a thin layer over importable functions.
+
+Subcommands
+-----------
+``are-ref game GAME``      validate a game file (or a built-in game) and describe it.
+``are-ref demo``           run the main job on its built-in default and write a report.
+``are-ref solve GAME``     compute a certified ARE (from :mod:`tabular`).
+
+Every subcommand exits with 0 on success and 2 on bad input, printing one line that names the problem.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from are_ref import games
+from are_ref.game import Game, load_game
+
+__all__ = ["main", "build_parser", "resolve_game", "parse_params"]
+
+
+def parse_params(items: Sequence[str] | None) -> dict[str, Any]:
+    """Turn ``["k=v", ...]`` into keyword arguments; values are parsed as int, float, bool or left as text."""
+    out: dict[str, Any] = {}
+    for item in items or []:
+        if "=" not in item:
+            raise ValueError(f"--param expects key=value, got {item!r}")
+        key, raw = item.split("=", 1)
+        key = key.strip()
+        if not key:
+            raise ValueError(f"--param has an empty key in {item!r}")
+        value: Any = raw
+        low = raw.lower()
+        if low in ("true", "false"):
+            value = low == "true"
+        else:
+            for cast in (int, float):
+                try:
+                    value = cast(raw)
+                    break
+                except ValueError:
+                    continue
+        out[key] = value
+    return out
+
+
+def resolve_game(spec: str, params: dict[str, Any] | None = None) -> Game:
+    """A game from a path (``.json`` / ``.npz``) or a built-in name (with parameters).
+
+    Raises ValueError naming the problem when neither works.
+    """
+    path = Path(spec)
+    if path.suffix in (".json", ".npz") or path.exists():
+        if params:
+            raise ValueError("--param applies to built-in games only, not to a game file")
+        if not path.exists():
+            raise ValueError(f"{spec}: no such game file")
+        return load_game(path)
+    if spec in games.names():
+        return games.make(spec, **(params or {}))
+    raise ValueError(
+        f"{spec!r} is neither a game file (.json/.npz) nor a built-in game; built-ins: {', '.join(games.names())}"
+    )
+
+
+def _cmd_game(args: argparse.Namespace) -> int:
+    if args.list:
+        print(games.describe_registry())
+        return 0
+    if args.game is None:
+        raise ValueError("are-ref game: give a game file or built-in name (or --list)")
+    game = resolve_game(args.game, parse_params(args.param))
+    print(game.describe())
+    if args.save:
+        game.save(args.save)
+        print(f"saved to {args.save}")
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from are_ref.demo import run_demo
+
+    report = run_demo(Path(args.out), quick=args.quick)
+    print(f"\nreport written to {report}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="are-ref",
+        description="Aleatoric Robust Equilibrium: exact robust Markov game solvers and the theory's audit.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+
+    p_game = sub.add_parser("game", help="validate a game file or built-in game and describe it")
+    p_game.add_argument("game", nargs="?", help="a .json/.npz game file, or a built-in name (see --list)")
+    p_game.add_argument("--param", action="append", metavar="KEY=VALUE", help="a built-in game's parameter")
+    p_game.add_argument("--list", action="store_true", help="list the built-in games and their parameters")
+    p_game.add_argument("--save", metavar="PATH", help="write the game to PATH (.json or .npz)")
+    p_game.set_defaults(func=_cmd_game)
+
+    p_demo = sub.add_parser("demo", help="run the main job on its built-in default and write a report")
+    p_demo.add_argument("--out", default="runs/demo", help="folder for the report (default: runs/demo)")
+    p_demo.add_argument("--quick", action="store_true", help="the smallest version (seconds)")
+    p_demo.set_defaults(func=_cmd_demo)
+
+    try:
+        from tabular.cli import add_solve_parser
+    except ImportError:  # the tabular package is optional at import time of the core
+        pass
+    else:
+        add_solve_parser(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        code = args.func(args)
+    except (ValueError, OSError) as err:
+        print(f"are-ref {args.command}: error: {err}", file=sys.stderr)
+        return 2
+    return int(code or 0)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
