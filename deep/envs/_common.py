@@ -1,0 +1,167 @@
+"""Building blocks shared by the simulator wrappers: action validation and the episode bookkeeping.
+
+:func:`validate_actions` enforces the action conventions of :mod:`deep.envs.base` (ValueError on anything else);
+:class:`SimulatorEnv` holds what every wrapper does the same way (the step counter, truncation at
+``spec.episode_length``, the first-reset seed, the delta check of ``perturb_physical_state``), so that the MPE,
+Multiwalker and MaMuJoCo wrappers only say how to reset, step, observe and perturb their simulator.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from deep.envs.base import EnvSpec, StepResult
+
+__all__ = ["validate_actions", "validate_delta", "SimulatorEnv"]
+
+
+def _is_integer_action(action: Any) -> bool:
+    if isinstance(action, bool | np.bool_):
+        return False
+    if isinstance(action, int | np.integer):
+        return True
+    return isinstance(action, np.ndarray) and action.shape == () and np.issubdtype(action.dtype, np.integer)
+
+
+def validate_actions(spec: EnvSpec, actions: Sequence[Any]) -> list[Any]:
+    """Check one joint action against ``spec`` and return it in canonical form.
+
+    Discrete: each action an ``int`` (or 0-d integer array) in 0..action_dims[i]−1, returned as ``int``.
+    Continuous: each an array of shape (action_dims[i],), finite, within [action_low, action_high], returned as a
+    float32 copy. Raises ValueError naming the agent and the problem otherwise (the conventions of
+    :mod:`deep.envs.base`; nothing is clipped silently).
+    """
+    if isinstance(actions, str | bytes) or not isinstance(actions, Sequence | np.ndarray):
+        raise ValueError(f"{spec.name}: actions must be a list of {spec.n_agents} per-agent actions, got {actions!r}")
+    if len(actions) != spec.n_agents:
+        raise ValueError(f"{spec.name}: expected {spec.n_agents} actions (one per agent), got {len(actions)}")
+    out: list[Any] = []
+    for i, action in enumerate(actions):
+        if spec.discrete:
+            if not _is_integer_action(action):
+                raise ValueError(
+                    f"{spec.name}: agent {i}'s discrete action must be an int in 0..{spec.action_dims[i] - 1}, "
+                    f"got {action!r}"
+                )
+            index = int(action)
+            if not 0 <= index < spec.action_dims[i]:
+                raise ValueError(
+                    f"{spec.name}: agent {i}'s action {index} is out of range 0..{spec.action_dims[i] - 1}"
+                )
+            out.append(index)
+        else:
+            try:
+                array = np.asarray(action, dtype=np.float64)
+            except (TypeError, ValueError) as error:
+                raise ValueError(f"{spec.name}: agent {i}'s action is not numeric: {action!r}") from error
+            if array.shape != (spec.action_dims[i],):
+                raise ValueError(
+                    f"{spec.name}: agent {i}'s action must have shape ({spec.action_dims[i]},), got {array.shape}"
+                )
+            if not np.all(np.isfinite(array)):
+                raise ValueError(f"{spec.name}: agent {i}'s action has a non-finite entry: {array}")
+            if np.any(array < spec.action_low) or np.any(array > spec.action_high):
+                raise ValueError(
+                    f"{spec.name}: agent {i}'s action {array} is outside the bounds "
+                    f"[{spec.action_low}, {spec.action_high}]"
+                )
+            out.append(array.astype(np.float32))
+    return out
+
+
+def validate_delta(spec: EnvSpec, delta: Any) -> np.ndarray:
+    """Check a physical-state perturbation: finite, shape (noise_dim,); returned as float64. ValueError otherwise."""
+    if spec.noise_dim == 0:
+        raise ValueError(f"{spec.name} has no physical state to perturb (noise_dim == 0)")
+    array = np.asarray(delta, dtype=np.float64)
+    if array.shape != (spec.noise_dim,):
+        raise ValueError(f"{spec.name}: delta must have shape ({spec.noise_dim},), got {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{spec.name}: delta has a non-finite entry")
+    return array
+
+
+class SimulatorEnv:
+    """Common part of the simulator wrappers (a :class:`deep.envs.base.PerturbableEnv` once subclassed).
+
+    Subclasses set ``spec`` and ``noise_scale`` and implement ``_reset(seed) -> obs``,
+    ``_step(actions) -> (rewards, terminated, info)``, ``observe()``, ``state()``, ``_perturb(delta)`` and
+    ``close()``. This class validates actions and deltas, counts steps, sets ``truncated`` at
+    ``spec.episode_length`` and refuses to step before ``reset`` or after the episode ended (RuntimeError).
+
+    The ``seed`` given at construction is used by the first ``reset()`` called without one, so that
+    ``make_env(name, seed=s).reset()`` is reproducible; later ``reset()`` calls without a seed continue the
+    simulator's own random stream.
+    """
+
+    spec: EnvSpec
+    noise_scale: np.ndarray
+    """Reference standard deviation σ_ref per physical-state coordinate (noise_dim,), see :mod:`deep.envs.noise`."""
+
+    def __init__(self, seed: int | None) -> None:
+        self._first_seed = seed
+        self._t = 0
+        self._started = False
+        self._done = True
+
+    def reset(self, seed: int | None = None) -> list[np.ndarray]:
+        """Start an episode; ``seed`` (else the construction seed, the first time) seeds the simulator."""
+        if seed is None and not self._started:
+            seed = self._first_seed
+        obs = self._reset(seed)
+        self._t = 0
+        self._started = True
+        self._done = False
+        return obs
+
+    def step(self, actions: list[Any]) -> StepResult:
+        """Apply one validated joint action; ``truncated`` once ``spec.episode_length`` steps are done."""
+        if self._done:
+            raise RuntimeError(
+                f"{self.spec.name}: step() called before reset() or after the episode ended; call reset() first"
+            )
+        checked = validate_actions(self.spec, actions)
+        rewards, terminated, info = self._step(checked)
+        self._t += 1
+        truncated = self._t >= self.spec.episode_length
+        self._done = terminated or truncated
+        return StepResult(
+            obs=self.observe(),
+            rewards=np.asarray(rewards, dtype=np.float64).reshape(self.spec.n_agents).copy(),
+            terminated=bool(terminated),
+            truncated=bool(truncated),
+            info=info,
+        )
+
+    def perturb_physical_state(self, delta: np.ndarray) -> None:
+        """Add ``delta`` (noise_dim,) to the physical state (see the subclass for the layout)."""
+        checked = validate_delta(self.spec, delta)
+        if not self._started:
+            raise RuntimeError(f"{self.spec.name}: perturb_physical_state() called before reset()")
+        self._perturb(checked)
+
+    # -- what a subclass provides ----------------------------------------------------------------------------
+
+    def _reset(self, seed: int | None) -> list[np.ndarray]:
+        raise NotImplementedError
+
+    def _step(self, actions: list[Any]) -> tuple[np.ndarray, bool, dict[str, Any]]:
+        raise NotImplementedError
+
+    def _perturb(self, delta: np.ndarray) -> None:
+        raise NotImplementedError
+
+    def observe(self) -> list[np.ndarray]:
+        """The per-agent observations of the current state (float32 copies)."""
+        raise NotImplementedError
+
+    def state(self) -> np.ndarray:
+        """The global state (state_dim,), float32."""
+        raise NotImplementedError
+
+    def close(self) -> None:
+        """Release simulator resources."""
+        raise NotImplementedError

@@ -1,0 +1,128 @@
+"""Multi-agent MuJoCo (gymnasium-robotics ``mamujoco_v1``): the paper's four continuous-control tasks (B.1.5).
+
+==================  ======================  =====================================================
+registry name       scenario, agent_conf    agents
+==================  ======================  =====================================================
+``halfcheetah_2x3`` HalfCheetah, ``2x3``    2 agents × 3 joints (back leg, front leg)
+``halfcheetah_6x1`` HalfCheetah, ``6x1``    6 agents × 1 joint
+``swimmer_2x1``     Swimmer, ``2x1``        2 agents × 1 joint
+``walker2d_2x3``    Walker2d, ``2x3``       2 agents × 3 joints (right leg, left leg)
+==================  ======================  =====================================================
+
+Observations: MaMuJoCo's local observations with its default ``agent_obsk=1`` (each agent sees its own joints
+and those one edge away, and the global categories ``qpos, qvel`` of the root). Actions: the agent's joints'
+torques in [−1, 1]. Rewards: the single-agent task's reward (forward progress − control cost + healthy bonus),
+shared by all agents. Global state: the underlying single-agent Gymnasium environment's observation (MaMuJoCo's
+``state()``): HalfCheetah and Walker2d 17, Swimmer 8 (the root's x position excluded, as in Gymnasium).
+Termination: Walker2d when unhealthy (Gymnasium's rule); HalfCheetah and Swimmer never. ``truncated`` after
+``episode_length`` steps (50 by default, the paper's Table 2; the Gymnasium tasks' own limit is 1000).
+
+Physical state (what ``perturb_physical_state`` moves, Appendix B.3 "joint accelerations and velocities"): the
+generalised velocities ``data.qvel`` (nv coordinates, root dofs included: HalfCheetah and Walker2d 9, Swimmer 5);
+after adding the delta the wrapper calls ``mujoco.mj_forward`` so that every derived quantity (and the next
+observation) reflects it. Joint *accelerations* are perturbed through the same coordinates, as an impulse: an
+acceleration disturbance ``a`` held over one control step of length ``dt`` changes the velocities by ``a·dt``.
+So the environmental noise of :mod:`deep.envs.noise` draws Δqvel = σ_v·ξ_v + dt·σ_a·ξ_a with independent standard
+normal ξ_v, ξ_a, i.e. a Gaussian of per-coordinate reference standard deviation
+``noise_scale = √(σ_v² + (dt·σ_a)²)`` with σ_v = :data:`QVEL_NOISE_REF` and σ_a = :data:`QACC_NOISE_REF`.
+
+MuJoCo writes its warnings (here the deprecation of ``settotalmass`` when a model is compiled) to
+``MUJOCO_LOG.TXT`` in the working directory; the repository's ``.gitignore`` lists that file and the tests run
+MuJoCo from a temporary directory.
+
+Reference: B. Peng, T. Rashid, C. Schroeder de Witt, P.-A. Kamienny, P. Torr, W. Böhmer, S. Whiteson,
+"FACMAC: Factored Multi-Agent Centralised Policy Gradients", NeurIPS 2021 (MaMuJoCo); gymnasium-robotics
+(https://robotics.farama.org/envs/MaMuJoCo/).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from deep.envs._common import SimulatorEnv
+from deep.envs.base import EnvSpec
+
+__all__ = ["MAMUJOCO_TASKS", "MaMuJoCoEnv", "QVEL_NOISE_REF", "QACC_NOISE_REF"]
+
+QVEL_NOISE_REF = 0.1
+"""σ_v, reference std of a velocity coordinate: Gymnasium's ``reset_noise_scale`` for HalfCheetah's qvel."""
+QACC_NOISE_REF = 1.0
+"""σ_a, reference std of an acceleration coordinate (per s²), applied as the impulse dt·a."""
+
+MAMUJOCO_TASKS: dict[str, tuple[str, str]] = {
+    "halfcheetah_2x3": ("HalfCheetah", "2x3"),
+    "halfcheetah_6x1": ("HalfCheetah", "6x1"),
+    "swimmer_2x1": ("Swimmer", "2x1"),
+    "walker2d_2x3": ("Walker2d", "2x3"),
+}
+
+
+class MaMuJoCoEnv(SimulatorEnv):
+    """A MaMuJoCo task as a :class:`deep.envs.base.PerturbableEnv` (see the module docstring for the spaces)."""
+
+    def __init__(self, name: str, *, episode_length: int = 50, seed: int | None = 0) -> None:
+        if name not in MAMUJOCO_TASKS:
+            raise ValueError(f"unknown MaMuJoCo task {name!r}; valid: {sorted(MAMUJOCO_TASKS)}")
+        if episode_length < 1:
+            raise ValueError(f"episode_length must be ≥ 1, got {episode_length}")
+        super().__init__(seed)
+        import mujoco
+        from gymnasium_robotics import mamujoco_v1
+
+        self._mj_forward = mujoco.mj_forward
+        scenario, agent_conf = MAMUJOCO_TASKS[name]
+        # The inner TimeLimit agrees with ours; truncation is decided by SimulatorEnv.step.
+        self._env: Any = mamujoco_v1.parallel_env(scenario, agent_conf, max_episode_steps=episode_length)
+        self._mj: Any = self._env.single_agent_env.unwrapped
+        self._names: list[str] = list(self._env.possible_agents)
+        lows = np.concatenate([self._env.action_space(a).low for a in self._names])
+        highs = np.concatenate([self._env.action_space(a).high for a in self._names])
+        if not (np.all(lows == lows[0]) and np.all(highs == highs[0])):
+            raise ValueError(f"{name}: MaMuJoCo action bounds differ across joints, EnvSpec needs common bounds")
+        nv = int(self._mj.model.nv)
+        self.spec = EnvSpec(
+            name=name,
+            n_agents=len(self._names),
+            obs_dims=tuple(int(self._env.observation_space(a).shape[0]) for a in self._names),
+            state_dim=int(np.asarray(self._env.state()).shape[0]),
+            action_dims=tuple(int(self._env.action_space(a).shape[0]) for a in self._names),
+            discrete=False,
+            action_low=float(lows[0]),
+            action_high=float(highs[0]),
+            episode_length=episode_length,
+            noise_dim=nv,
+        )
+        # Length of one control step (timestep × frame_skip): the dt of the acceleration impulse.
+        self.dt = float(self._mj.dt)
+        self.noise_scale = np.full(nv, np.hypot(QVEL_NOISE_REF, self.dt * QACC_NOISE_REF))
+
+    def _reset(self, seed: int | None) -> list[np.ndarray]:
+        self._env.reset(seed=seed)
+        return self.observe()
+
+    def _step(self, actions: list[Any]) -> tuple[np.ndarray, bool, dict[str, Any]]:
+        _, rewards, terminations, _, _ = self._env.step(dict(zip(self._names, actions, strict=True)))
+        reward_array = np.array([float(rewards[a]) for a in self._names], dtype=np.float64)
+        return reward_array, any(bool(terminations[a]) for a in self._names), {}
+
+    def observe(self) -> list[np.ndarray]:
+        """Each agent's MaMuJoCo local observation of the current MuJoCo data (float32 copies)."""
+        return [np.array(self._env._get_obs_agent(i), dtype=np.float32) for i in range(self.spec.n_agents)]
+
+    def state(self) -> np.ndarray:
+        """The single-agent Gymnasium observation of the current data, float32 (state_dim,)."""
+        return np.array(self._env.state(), dtype=np.float32)
+
+    def physical_state(self) -> np.ndarray:
+        """``data.qvel`` (noise_dim,), float64: what the noise moves."""
+        return np.array(self._mj.data.qvel, dtype=np.float64)
+
+    def _perturb(self, delta: np.ndarray) -> None:
+        self._mj.data.qvel[:] += delta
+        self._mj_forward(self._mj.model, self._mj.data)
+
+    def close(self) -> None:
+        """Close the Gymnasium environment."""
+        self._env.close()
