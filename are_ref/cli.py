@@ -12,6 +12,7 @@ Every subcommand exits with 0 on success and 2 on bad input, printing one line t
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -109,13 +110,46 @@ def build_parser() -> argparse.ArgumentParser:
     p_demo.add_argument("--quick", action="store_true", help="the smallest version (seconds)")
     p_demo.set_defaults(func=_cmd_demo)
 
-    try:
-        from tabular.cli import add_solve_parser
-    except ImportError:  # the tabular package is optional at import time of the core
-        pass
-    else:
-        add_solve_parser(sub)
+    for module, adder in _EXTENSIONS:
+        try:
+            add = getattr(importlib.import_module(module), adder)
+        except ImportError as err:  # an optional extra (torch, ray) is not installed: say so in --help
+            missing = err.name or module
+            if missing.split(".")[0] in ("are_ref", "tabular", "deep", "proofs_check"):
+                continue  # a part of this project not present in this checkout
+            note = sub.add_parser(
+                _EXTENSION_NAMES[adder], help=f"(unavailable: install the extra that provides {missing!r})"
+            )
+            note.set_defaults(func=_unavailable(missing))
+        else:
+            add(sub)
     return parser
+
+
+#: Subcommands contributed by the other packages, added when their imports succeed.
+_EXTENSIONS: tuple[tuple[str, str], ...] = (
+    ("tabular.cli", "add_solve_parser"),
+    ("proofs_check.cli", "add_check_parser"),
+    ("deep.cli", "add_train_parser"),
+    ("deep.crossval_cli", "add_crossval_parser"),
+    ("deep.sweep.cli", "add_sweep_parser"),
+    ("deep.sweep.cli", "add_report_parser"),
+)
+_EXTENSION_NAMES = {
+    "add_solve_parser": "solve",
+    "add_check_parser": "check",
+    "add_train_parser": "train",
+    "add_crossval_parser": "crossval",
+    "add_sweep_parser": "sweep",
+    "add_report_parser": "report",
+}
+
+
+def _unavailable(missing: str) -> Any:
+    def run(args: argparse.Namespace) -> int:
+        raise ValueError(f"this subcommand needs {missing!r}, which is not installed (pip install -e '.[deep,sweep]')")
+
+    return run
 
 
 def main(argv: Sequence[str] | None = None) -> int:
