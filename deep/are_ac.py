@@ -1,0 +1,452 @@
+r"""ARE-AC (Alg. 1): actor-critic for the Aleatoric Robust Equilibrium, and its ablations GUM, EOM and IOM.
+
+Per agent i (batched over agents): an actor π_θi, a centralised robust critic Q_ψi (Eq. 20–21), an interaction
+adversary δ_ωi (Eq. 18), an environment adversary P_ξi conditioned on δ (Alg. 1 line 8, Eq. 19), nature's critic
+(Table 3's Adv_Critic), and — shared — the probabilistic dynamics model φ (Eq. 24) and a behaviour model whose
+entropies are Eq. 23 and Eq. 27.
+
+What nature perturbs (``shared/design/formulation.md``), always inside the set by construction
+(:mod:`deep.adversary`):
+
+- interaction (Eq. 8, 13): the others' joint play at a state x.
+  Discrete: a distribution q_i over A_{−i} with KL(q_i ‖ ν_i) ≤ ρ_int (or H(ν_i) − H(q_i) ≤ ρ_int, with H(ν_i) the
+  Monte Carlo estimate of Eq. 27 over K sampled joint actions — Alg. 1 lines 5–6), the Gibbs tilt of nature's
+  scores. Continuous: a shift δ of the others' actions with ‖δ/σ‖ < √(2ρ_int), σ the others' behaviour Gaussians
+  (whose entropy Eq. 27 estimates).
+- environment (Eq. 9): the transition of (s, a).
+  Finite games: P̄(· | s, a) with KL(P̄ ‖ P) ≤ ρ_env (or the entropy set), the tilt of the stored row P.
+  Continuous states: a next-state shift with ‖δ_s/σ_φ(s, a)‖ < √(2ρ_env) — the Gaussian KL ball of φ, whose
+  entropy is Eq. 23 — and at rollout time a physical shift with ‖δ/σ_ref‖ < √(2ρ_env), σ_ref the environment's
+  ``noise_scale``.
+
+The critic target is the worst case over both sets for each sampled transition — on finite games the
+``rectangular`` fixed point of ``formulation.md``, which the exact tabular solver computes:
+
+.. math::
+
+    y_i = r_i + \gamma (1 - d)\; \underline V'_i(\tilde s'), \qquad
+    \underline V'_i(x) = \mathbb{E}_{a'_i \sim \pi'_i(\cdot \mid x),\; b \sim q_i(\cdot \mid x)} Q'_i(x, a'_i, b),
+
+with s̃' the next state under P̄_ξi (finite games: the expectation Σ_{s'} P̄(s' | s, a) V̲'_i(s')). Nature descends the
+same quantity: δ_ω by Eq. 18 (exact expectation, or the score-function form ∇log q · Q with sampled joint
+actions), P_ξ by Eq. 19 (its exact expectation over a finite next-state set, or its reparameterised form through the
+Gaussian ball). The actor ascends Q_i against q_i (Eq. 17/22; continuous: the deterministic policy gradient).
+
+Ablations (Fig. 5) are configurations: GUM — one adversary outputs both perturbations jointly, no conditioning;
+EOM — the interaction source off (environment only); IOM — the environment source off (interaction only).
+
+``adversary_solver = "exact"`` (finite games) replaces the learned adversaries by the exact inner solver
+:func:`are_ref.worst_case` applied to the critic — a reference point for the learned ones.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+from torch import nn
+
+from are_ref.worst_case import worst_case
+from deep.adversary import gaussian_shift_kl
+from deep.envs.base import EnvSpec
+from deep.learner import MultiAgentLearner, NominalPlay, RobustConfig, TensorBatch
+
+__all__ = ["AREAC", "AREACConfig", "EOM", "GUM", "IOM", "VARIANTS"]
+
+
+@dataclass
+class AREACConfig(RobustConfig):
+    """ARE-AC: the robust fields plus the switches that make the ablations."""
+
+    interaction: bool = True
+    """Interaction source on (EOM switches it off)."""
+    environment: bool = True
+    """Environment source on (IOM switches it off)."""
+    joint_adversary: bool = False
+    """GUM: one adversary outputs both perturbations jointly (no hierarchy, no conditioning)."""
+    condition_on_delta: bool = True
+    """Feed δ_ω to the environment adversary (Alg. 1 line 8: P_ξ(· | s, δ))."""
+    adversary_solver: str = "learned"
+    """"learned" (Alg. 1's adversary networks) or "exact" (finite games: :func:`are_ref.worst_case` on the
+    critic, no adversary networks)."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.adversary_solver not in ("learned", "exact"):
+            raise ValueError(f"adversary_solver must be 'learned' or 'exact', got {self.adversary_solver!r}")
+        if not (self.interaction or self.environment):
+            raise ValueError("ARE-AC needs at least one uncertainty source (interaction or environment)")
+        if self.joint_adversary and self.condition_on_delta:
+            raise ValueError("the joint adversary (GUM) is not conditioned on δ: set condition_on_delta=False")
+
+
+VARIANTS: dict[str, dict[str, Any]] = {
+    "are_ac": {},
+    "gum": {"joint_adversary": True, "condition_on_delta": False},
+    "eom": {"interaction": False},
+    "iom": {"environment": False},
+}
+"""The config fields that define each variant (the registry applies them before the user's overrides)."""
+
+
+class AREAC(MultiAgentLearner):
+    """ARE-AC (module docstring). The ablations are the subclasses :class:`GUM`, :class:`EOM`, :class:`IOM`."""
+
+    algorithm = "are_ac"
+    config_class = AREACConfig
+    variant: ClassVar[dict[str, Any]] = VARIANTS["are_ac"]
+
+    def __init__(self, spec: EnvSpec, config: AREACConfig | None = None, *, seed: int = 0,
+                 device: str | torch.device = "cpu") -> None:
+        config = AREACConfig(**self.variant) if config is None else config
+        wrong = {k: getattr(config, k) for k, v in self.variant.items() if getattr(config, k) != v}
+        if wrong:
+            raise ValueError(f"{self.algorithm} requires {self.variant}; the config has {wrong}")
+        super().__init__(spec, config, seed=seed, device=device)
+
+    # ------------------------------------------------------------------------------------------------------------
+    def _build_extra(self) -> None:
+        cfg = self.config
+        assert isinstance(cfg, AREACConfig)
+        self.family = cfg.family
+        self.rho_int = cfg.rho_int if cfg.interaction else None
+        self.rho_env = cfg.rho_env if cfg.environment else None
+        self.exact = cfg.adversary_solver == "exact"
+        if self.exact and not self.finite:
+            raise ValueError("adversary_solver='exact' needs a finite game (tabular:*)")
+        if not self.discrete and cfg.family == "entropy":
+            raise ValueError("the entropy family is ill-posed for Gaussian (continuous) sets; use family='kl'")
+        int_dim = self.delta_dim if cfg.interaction and not self.exact else 0
+        env_dim = self.nature_env_dim() if cfg.environment and not self.exact else 0
+        conditioned = cfg.condition_on_delta and cfg.interaction and cfg.environment and not cfg.joint_adversary
+        self.build_robust_parts(int_dim=int_dim, env_dim=env_dim, joint=cfg.joint_adversary,
+                                condition_dim=self.delta_dim if conditioned and not self.exact else 0,
+                                dynamics=True, behaviour=True)
+
+    @property
+    def interaction_on(self) -> bool:
+        return self.rho_int is not None and (self.exact or (self.nature is not None and self.nature.int_dim > 0))
+
+    @property
+    def environment_on(self) -> bool:
+        return self.rho_env is not None and (self.exact or (self.nature is not None and self.nature.env_dim > 0))
+
+    def rollout_natures_on(self, explore: bool) -> bool:
+        cfg = self.config
+        assert isinstance(cfg, AREACConfig)
+        return explore and cfg.adversarial_rollouts and (self.interaction_on or self.environment_on)
+
+    # ------------------------------------------------------------------------------------------------------------
+    # the exact inner solver (finite games)
+
+    def _exact_interaction(self, x: torch.Tensor, play: NominalPlay, critic: nn.Module) -> torch.Tensor:
+        """log q_i = argmin_{q ∈ U(ν_i, ρ_int)} Σ_b q(b) Σ_a π_i(a) Q_i(x, a, b), by :func:`are_ref.worst_case`."""
+        assert play.log_nominal is not None and self.rho_int is not None
+        with torch.no_grad():
+            qbar = torch.einsum("nma,nmao->nmo", play.actions, self.q_table(critic, x)).double().cpu().numpy()
+        nu = play.log_nominal.detach().exp().double().cpu().numpy()
+        out = np.full(nu.shape, -np.inf)
+        for i in range(self.n):
+            o = self.other_counts[i]
+            rows = nu[i, :, :o] / nu[i, :, :o].sum(axis=1, keepdims=True)
+            p = worst_case(qbar[i, :, :o], rows, self.rho_int, self.family).p
+            with np.errstate(divide="ignore"):
+                out[i, :, :o] = np.log(p)
+        return torch.as_tensor(out, dtype=play.actions.dtype, device=self.device)
+
+    def _exact_environment(self, v: torch.Tensor, row: torch.Tensor) -> torch.Tensor:
+        """P̄_i = argmin_{P̄ ∈ U(P, ρ_env)} P̄ · V_i for values v (N, S) and rows (M, S): (N, M, S)."""
+        assert self.rho_env is not None
+        rows = row.double().cpu().numpy()
+        rows = rows / rows.sum(axis=1, keepdims=True)
+        vals = v.double().cpu().numpy()
+        out = np.stack([worst_case(np.broadcast_to(vals[i], rows.shape), rows, self.rho_env, self.family).p
+                        for i in range(self.n)])
+        return torch.as_tensor(out, dtype=v.dtype, device=self.device)
+
+    def interaction_perturbation(
+        self, x: torch.Tensor, play: NominalPlay, obs: torch.Tensor, critic: nn.Module | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """As :meth:`MultiAgentLearner.interaction_perturbation`; with the exact solver, against ``critic``
+        (default: the online critic)."""
+        if self.exact and self.interaction_on:
+            assert play.log_nominal is not None
+            log_q = self._exact_interaction(x, play, self.critic if critic is None else critic)
+            valid = self._oth_valid.unsqueeze(1)
+            return log_q, torch.where(valid, log_q.exp() - play.log_nominal.exp(), torch.zeros_like(log_q))
+        return super().interaction_perturbation(x, play, obs)
+
+    def _rollout_environment(
+        self,
+        k: int,
+        state_t: torch.Tensor,
+        flat: torch.Tensor,
+        delta_t: torch.Tensor,
+        env_actions: list[Any],
+        transition_row: Callable[[list[Any]], np.ndarray] | None,
+    ) -> tuple[np.ndarray | None, np.ndarray | None]:
+        if not self.exact:
+            return super()._rollout_environment(k, state_t, flat, delta_t, env_actions, transition_row)
+        if transition_row is None:
+            raise ValueError("act: the environment adversary of a finite game needs transition_row")
+        v = self.state_values(self.critic, self.actor)
+        row = torch.as_tensor(np.asarray(transition_row(env_actions), dtype=np.float64), device=self.device)
+        p = self._exact_environment(v, row.unsqueeze(0))[k, 0].double().cpu().numpy()
+        return p / p.sum(), None
+
+    # ------------------------------------------------------------------------------------------------------------
+    # the robust target
+
+    def state_values(self, critic: nn.Module, actor: nn.Module) -> torch.Tensor:
+        """Finite games: V̲_i(x) at every state x (N, S) under nature's interaction perturbation (no gradient)."""
+        with torch.no_grad():
+            x, obs = self.finite_states()
+            play = self.nominal_play(actor, obs)
+            assert play.logp is not None
+            log_q, _ = self.interaction_perturbation(x, play, obs, critic)
+            return self.discrete_value(critic, x, play.logp, log_q)[0]
+
+    def _perturbation_at_s(self, batch: TensorBatch) -> tuple[torch.Tensor, torch.Tensor]:
+        """Nature's interaction perturbation at the transitions' states s under the online actors, computed once
+        per update round before the actor step (it is both P_ξ's conditioning input and what the actor faces)."""
+        if "pert_s" not in batch.extras:
+            with torch.no_grad():
+                xs = batch.state.unsqueeze(0).expand(self.n, *batch.state.shape)
+                pert, delta = self.interaction_perturbation(xs, self.nominal_play(self.actor, batch.obs), batch.obs)
+            batch.extras["pert_s"], batch.extras["delta_s"] = pert, delta
+        return batch.extras["pert_s"], batch.extras["delta_s"]
+
+    def _conditioning(self, batch: TensorBatch) -> torch.Tensor:
+        """δ at the transition's state s (online actors, nature's interaction adversary): P_ξ's extra input."""
+        if "condition" in batch.extras:  # computed once per update round
+            return batch.extras["condition"]
+        if self.nature is None or self.nature.condition_dim == 0:
+            delta = batch.delta[:, :0].unsqueeze(0).expand(self.n, -1, -1)
+        else:
+            delta = self._perturbation_at_s(batch)[1]
+        batch.extras["condition"] = delta
+        return delta
+
+    @torch.no_grad()
+    def robust_target(self, batch: TensorBatch, critic: nn.Module, actor: nn.Module) -> torch.Tensor:
+        """y_i (N, B) of the module docstring, with ``critic``/``actor`` the target networks."""
+        return self.robust_targets(batch, [critic], actor)[0]
+
+    @torch.no_grad()
+    def robust_targets(
+        self, batch: TensorBatch, critics: Sequence[nn.Module], actor: nn.Module
+    ) -> list[torch.Tensor]:
+        """:meth:`robust_target` for several critics (the agents' and nature's) at once: the learned perturbations
+        do not depend on the critic, so they are computed once and every critic is evaluated on them."""
+        n = self.n
+        raw = None
+        if self.environment_on and not self.exact:
+            raw = self.environment_raw(batch.state, batch.flat, self._conditioning(batch))
+        values: list[torch.Tensor] = []
+        if self.finite:
+            for critic in critics:
+                v = self.state_values(critic, actor)  # (N, S)
+                if not self.environment_on:
+                    p_bar = batch.row.unsqueeze(0).expand(n, *batch.row.shape)
+                elif self.exact:
+                    p_bar = self._exact_environment(v, batch.row)
+                else:
+                    assert raw is not None
+                    p_bar = self.next_state_tilt(raw, batch.row)
+                values.append((p_bar * v.unsqueeze(1)).sum(dim=-1))
+        else:
+            s_next = batch.next_state.unsqueeze(0).expand(n, *batch.next_state.shape)
+            if raw is not None:
+                s_next = s_next + self.state_shift(raw, batch.state, batch.flat)
+            play = self.nominal_play(actor, batch.next_obs)
+            pert, _ = self.interaction_perturbation(s_next, play, batch.next_obs)
+            for critic in critics:
+                if self.discrete:
+                    assert play.logp is not None
+                    values.append(self.discrete_value(critic, s_next, play.logp, pert)[0])
+                else:
+                    values.append(self.q_values(critic, s_next, pert))
+        return [batch.rewards + self.config.gamma * batch.not_done * v for v in values]
+
+    # ------------------------------------------------------------------------------------------------------------
+    # the update round (Alg. 1 lines 16–21)
+
+    def _others_against_nature(self, batch: TensorBatch) -> torch.Tensor:
+        """The others' actions the actor faces at s: a sample b ∼ q_i (discrete) or the shifted μ_{−i}
+        (continuous), as a joint encoding (N, B, F) whose own slot the actor step replaces."""
+        n, b = self.n, batch.state.shape[0]
+        with torch.no_grad():
+            pert = self._perturbation_at_s(batch)[0]
+            if not self.discrete:
+                return pert
+            idx = torch.multinomial(pert.exp().reshape(n * b, -1), 1, generator=self.torch_gen).reshape(n, b)
+            ar = torch.arange(n, device=self.device).view(n, 1).expand(n, b)
+            return self._joint_enc[ar, torch.zeros_like(idx), idx]
+
+    def _nature_losses(self, batch: TensorBatch) -> dict[str, float]:
+        """Eq. 18 (interaction) then Eq. 19 (environment): nature minimises agent i's robust value."""
+        assert self.nature is not None
+        crit = self.adv_critic
+        n = self.n
+        xs = batch.state.unsqueeze(0).expand(n, *batch.state.shape)
+        out: dict[str, float] = {}
+        with torch.no_grad():
+            play = self.nominal_play(self.actor, batch.obs)
+
+        def interaction_loss() -> torch.Tensor:
+            if self.discrete:
+                assert play.logp is not None and play.log_nominal is not None
+                log_q, delta = self.interaction_perturbation(xs, play, batch.obs)
+                surrogate = self.discrete_value(crit, xs, play.logp, log_q)[1]
+                per = surrogate.mean(dim=1)
+                divergence = _categorical_kl(log_q.detach(), play.log_nominal)
+            else:
+                joint, delta = self.interaction_perturbation(xs, play, batch.obs)
+                crit.requires_grad_(False)
+                try:
+                    per = self.q_values(crit, batch.state, joint).mean(dim=1)
+                finally:
+                    crit.requires_grad_(True)
+                divergence = gaussian_shift_kl(delta.detach(), self.interaction_sigma(batch.obs))
+            if self.family == "kl":
+                assert self.rho_int is not None
+                out["sets/interaction_kl"] = float(divergence.max())
+                out["sets/interaction_radius"] = self.rho_int
+            out.update({f"losses/interaction_{i}": float(v) for i, v in enumerate(per.detach().cpu())})
+            return per
+
+        def environment_loss() -> torch.Tensor:
+            raw = self.environment_raw(batch.state, batch.flat, self._conditioning(batch))
+            crit.requires_grad_(False)
+            try:
+                if self.finite:
+                    v = self.state_values(crit, self.actor_target)
+                    p_bar = self.next_state_tilt(raw, batch.row)
+                    per = (p_bar * v.unsqueeze(1)).sum(dim=-1).mean(dim=1)
+                    divergence = _categorical_kl(p_bar.detach().clamp_min(1e-45).log(),
+                                                 batch.row.clamp_min(1e-45).log())
+                else:
+                    shift = self.state_shift(raw, batch.state, batch.flat)
+                    assert self.dynamics is not None
+                    with torch.no_grad():
+                        divergence = gaussian_shift_kl(shift.detach(), self.dynamics.std(batch.state, batch.flat))
+                    s_next = batch.next_state.unsqueeze(0) + shift
+                    with torch.no_grad():
+                        nxt_play = self.nominal_play(self.actor_target, batch.next_obs)
+                    if self.discrete:
+                        assert nxt_play.logp is not None
+                        log_q, _ = self.interaction_perturbation(s_next, nxt_play, batch.next_obs)
+                        nxt = self.discrete_value(crit, s_next, nxt_play.logp, log_q.detach(), grad_x=True)[0]
+                    else:
+                        joint, _ = self.interaction_perturbation(s_next, nxt_play, batch.next_obs)
+                        nxt = self.q_values(crit, s_next, joint)
+                    per = (batch.not_done * nxt).mean(dim=1)
+            finally:
+                crit.requires_grad_(True)
+            if self.family == "kl":
+                assert self.rho_env is not None
+                out["sets/environment_kl"] = float(divergence.max())
+                out["sets/environment_radius"] = self.rho_env
+            out.update({f"losses/environment_{i}": float(v) for i, v in enumerate(per.detach().cpu())})
+            return per
+
+        members = self.nature.members()
+        if self.nature.both is not None:  # GUM: one adversary, one joint objective
+            total = interaction_loss().sum() if self.nature.int_dim else torch.zeros(())
+            if self.nature.env_dim:
+                total = total + environment_loss().sum()
+            self._step("nature", total, [members["nature"]])
+            return out
+        if self.nature.inter is not None:
+            self._step("interaction", interaction_loss().sum(), [members["interaction"]])
+        if self.nature.env is not None:
+            self._step("environment", environment_loss().sum(), [members["environment"]])
+        return out
+
+    def set_divergences(self, batch: TensorBatch) -> dict[str, float]:
+        """How far nature's current perturbations at the batch are from their centres, with the radii: the
+        in-set guarantee made visible (``sets/*``)."""
+        out: dict[str, float] = {}
+        n = self.n
+        with torch.no_grad():
+            xs = batch.state.unsqueeze(0).expand(n, *batch.state.shape)
+            play = self.nominal_play(self.actor, batch.obs)
+            if self.interaction_on:
+                pert, delta = self.interaction_perturbation(xs, play, batch.obs)
+                if self.discrete:
+                    assert play.log_nominal is not None
+                    out["sets/interaction_kl"] = float(_categorical_kl(pert, play.log_nominal).max())
+                else:
+                    sig = self.interaction_sigma(batch.obs)
+                    out["sets/interaction_kl"] = float(gaussian_shift_kl(delta, sig).max())
+                assert self.rho_int is not None
+                out["sets/interaction_radius"] = self.rho_int
+            if self.environment_on and not self.exact:
+                raw = self.environment_raw(batch.state, batch.flat, self._conditioning(batch))
+                if self.finite:
+                    p = self.next_state_tilt(raw, batch.row)
+                    out["sets/environment_kl"] = float(_categorical_kl(p.clamp_min(1e-45).log(),
+                                                                       batch.row.clamp_min(1e-45).log()).max())
+                else:
+                    assert self.dynamics is not None
+                    shift = self.state_shift(raw, batch.state, batch.flat)
+                    sig = self.dynamics.std(batch.state, batch.flat).unsqueeze(0)
+                    out["sets/environment_kl"] = float(gaussian_shift_kl(shift, sig).max())
+                assert self.rho_env is not None
+                out["sets/environment_radius"] = self.rho_env
+        return out
+
+    def _update_round(self, batch: TensorBatch) -> dict[str, float]:
+        self._sigma_cache = {}  # the behaviour model changes only in model_step, at the end of the round
+        try:
+            return self._round(batch)
+        finally:
+            self._sigma_cache = None
+
+    def _round(self, batch: TensorBatch) -> dict[str, float]:
+        separate = self.adv_critic is not self.critic
+        targets = [self.critic_target, self.adv_critic_target] if separate else [self.critic_target]
+        ys = self.robust_targets(batch, targets, self.actor_target)
+        metrics = self.critic_step("critic", self.critic, ys[0], batch)
+        if separate:
+            metrics |= self.critic_step("adv_critic", self.adv_critic, ys[1], batch)
+        joint = self._others_against_nature(batch)
+        if self.discrete:
+            metrics |= self.discrete_actor_step(batch, joint)
+        else:
+            metrics |= self.continuous_actor_step(batch, joint)
+        if self.nature is not None:
+            metrics |= self._nature_losses(batch)  # also logs sets/* (nature's divergence from the centres)
+        metrics |= self.model_step(batch)
+        return metrics
+
+
+def _categorical_kl(log_q: torch.Tensor, log_m: torch.Tensor) -> torch.Tensor:
+    """KL(q ‖ m) over the last axis, 0·log 0 = 0 (diagnostics)."""
+    q = log_q.exp()
+    return torch.where(q > 0, q * (log_q - torch.where(q > 0, log_m, torch.zeros_like(log_m))),
+                       torch.zeros_like(q)).sum(dim=-1)
+
+
+class GUM(AREAC):
+    """The General Uncertainty Model ablation: one adversary outputs both perturbations jointly (no hierarchy)."""
+
+    algorithm = "gum"
+    variant = VARIANTS["gum"]
+
+
+class EOM(AREAC):
+    """The Environmental-Only Model ablation: the interaction source off."""
+
+    algorithm = "eom"
+    variant = VARIANTS["eom"]
+
+
+class IOM(AREAC):
+    """The Interaction-Only Model ablation: the environment source off."""
+
+    algorithm = "iom"
+    variant = VARIANTS["iom"]

@@ -1,0 +1,153 @@
+"""``are-ref train``: the command line of the deep learners, a thin layer over :func:`deep.train.train` and
+:func:`deep.decomposition.run_decomposition`.
+
+The main CLI (``are_ref/cli.py``) wires it in with :func:`add_train_parser` (it adds the ``train`` subcommand and
+sets ``func=run_train``). Examples::
+
+    are-ref train --env simple_spread --algo are_ac --noise mid --seed 111
+    are-ref train --env tabular:coordination --algo maddpg --episodes 200 --preset tiny --out runs/coord
+    are-ref train --env simple_spread --algo are_ac --resume --out runs/train/simple_spread-are_ac-mid-111
+    are-ref train --env tabular:two_state --decomposition --episodes 50 --preset tiny
+
+Exit status: 0 finished, 1 diverged (the message names the network and the step), 2 bad input (one line on stderr
+naming the problem).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+from deep.algorithms import ALGORITHMS
+from deep.envs.noise import NOISE_LEVELS
+from deep.envs.registry import ENV_NAMES, TABULAR_PREFIX
+
+__all__ = ["add_train_parser", "run_train", "parse_overrides"]
+
+
+def parse_overrides(items: list[str] | None) -> dict[str, str]:
+    """``["k=v", ...]`` → ``{k: v}`` (values stay strings; the config converts them to the field's type)."""
+    out: dict[str, str] = {}
+    for item in items or []:
+        if "=" not in item:
+            raise ValueError(f"--config expects key=value, got {item!r}")
+        key, value = item.split("=", 1)
+        key = key.strip()
+        if not key:
+            raise ValueError(f"--config has an empty key in {item!r}")
+        out[key] = value.strip()
+    return out
+
+
+def _env_name(value: str) -> str:
+    if value in ENV_NAMES or value.startswith(TABULAR_PREFIX):
+        return value
+    raise argparse.ArgumentTypeError(
+        f"unknown environment {value!r}; choose one of {', '.join(ENV_NAMES)}, or tabular:NAME / tabular:PATH"
+    )
+
+
+def add_train_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Add the ``train`` subcommand to ``subparsers`` (from ``ArgumentParser.add_subparsers``); returns it."""
+    p = subparsers.add_parser(
+        "train",
+        help="train a deep learner (ARE-AC, its ablations or a baseline) on an environment",
+        description="Train ARE-AC (Alg. 1), an ablation (gum, eom, iom) or a baseline (maddpg, m3ddpg, rmaddpg) "
+        "under the injected noise of Appendix B.3; write metrics, TensorBoard events, checkpoints and the final "
+        "evaluation to --out.",
+    )
+    p.add_argument("--env", type=_env_name, default="simple_spread", metavar="ENV",
+                   help=f"environment: {', '.join(ENV_NAMES)}, or tabular:NAME (a built-in game) / tabular:PATH "
+                   "(a .json/.npz game file) (default: simple_spread)")
+    p.add_argument("--algo", choices=sorted(ALGORITHMS), default="are_ac",
+                   help="algorithm (default: are_ac)")
+    p.add_argument("--noise", choices=list(NOISE_LEVELS), default="mid",
+                   help="noise level for both sources, ρ = none/0.1/0.5/1.5 (default: mid); it also sets the "
+                   "adversaries' radii unless --config names rho_int/rho_env")
+    p.add_argument("--seed", type=int, default=111, help="seed of everything (the paper uses 111-120; default 111)")
+    p.add_argument("--episodes", type=int, default=1000, help="training episodes (default: 1000)")
+    p.add_argument("--out", default=None,
+                   help="output folder (default: runs/train/ENV-ALGO-NOISE-SEED; tabular names without 'tabular:')")
+    p.add_argument("--device", default="cpu", choices=["cpu", "cuda", "auto"],
+                   help="torch device (default: cpu; auto = cuda when available)")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint, exactly")
+    p.add_argument("--eval-every", type=int, default=50, metavar="K",
+                   help="evaluate every K episodes under the combined noise (0: only at the end; default: 50)")
+    p.add_argument("--eval-episodes", type=int, default=10, metavar="M",
+                   help="episodes per evaluation (default: 10)")
+    p.add_argument("--checkpoint-every", type=int, default=50, metavar="K",
+                   help="checkpoint every K episodes and at the end (default: 50)")
+    p.add_argument("--config", action="append", metavar="KEY=VALUE",
+                   help="override an algorithm config field, e.g. --config batch_size=128 --config "
+                   "critic_hidden=64,32 (repeatable; fields are listed in docs/deep.md)")
+    p.add_argument("--preset", choices=["paper", "tiny"], default="paper",
+                   help="algorithm config preset: paper (Tables 2-3) or tiny (small networks for quick checks)")
+    p.add_argument("--episode-length", type=int, default=None, help="steps per episode (default: 50)")
+    p.add_argument("--discrete", action="store_true", help="MPE only: discrete actions instead of continuous")
+    p.add_argument("--no-train-noise", action="store_true",
+                   help="train on the nominal environment (noise only at evaluation)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-tensorboard", action="store_true", help="no TensorBoard events")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
+    p.add_argument("--decomposition", action="store_true",
+                   help="run the uncertainty-decomposition analysis of §4.4 instead (train on the nominal "
+                   "environment for --episodes, then measure the entropies of Eq. 23 and Eq. 27 under "
+                   "environment-only, interaction-only and combined noise; radar plot and heatmaps in --out)")
+    p.add_argument("--decomposition-levels", default="none,low,mid,high", metavar="L1,L2,...",
+                   help="noise levels of the decomposition grid, comma-separated (default: none,low,mid,high)")
+    p.add_argument("--decomposition-rollouts", type=int, default=10, metavar="M",
+                   help="rollout episodes per decomposition setting (default: 10)")
+    p.add_argument("--decomposition-fit-steps", type=int, default=500, metavar="K",
+                   help="gradient steps fitting the dynamics and behaviour models per setting (default: 500)")
+    p.set_defaults(func=run_train)
+    return p
+
+
+def _default_out(args: argparse.Namespace) -> str:
+    env = args.env[len(TABULAR_PREFIX):] if args.env.startswith(TABULAR_PREFIX) else args.env
+    env = env.replace("/", "_").replace("\\", "_")
+    tag = "decomposition" if args.decomposition else args.noise
+    return f"runs/train/{env}-{args.algo}-{tag}-{args.seed}"
+
+
+def run_train(args: argparse.Namespace) -> int:
+    """Run ``are-ref train`` with parsed ``args``; returns the exit status (0 / 1 diverged / 2 bad input)."""
+    try:
+        overrides = parse_overrides(args.config)
+        out = args.out or _default_out(args)
+        if args.decomposition:
+            from deep.decomposition import run_decomposition
+
+            report = run_decomposition(
+                args.env, out=out, algo=args.algo, seed=args.seed, train_episodes=args.episodes,
+                preset=args.preset, config=overrides, device=args.device, episode_length=args.episode_length,
+                discrete=True if args.discrete else None, progress=not args.no_progress,
+                grid_levels=tuple(v.strip() for v in args.decomposition_levels.split(",") if v.strip()),
+                rollout_episodes=args.decomposition_rollouts, fit_steps=args.decomposition_fit_steps,
+            )
+            print(report.summary())
+            print(f"decomposition written to {out}")
+            return 0
+        from deep.train import TrainConfig, train
+
+        cfg = TrainConfig(
+            env=args.env, algo=args.algo, noise=args.noise, seed=args.seed, episodes=args.episodes, out=out,
+            device=args.device, resume=args.resume, eval_every=args.eval_every, eval_episodes=args.eval_episodes,
+            checkpoint_every=args.checkpoint_every, preset=args.preset, config=overrides,
+            train_noise=not args.no_train_noise, episode_length=args.episode_length,
+            discrete=True if args.discrete else None, progress=not args.no_progress,
+            tensorboard=not args.no_tensorboard, threads=args.threads,
+        )
+        result = train(cfg)
+    except (ValueError, OSError) as err:
+        print(f"are-ref train: error: {err}", file=sys.stderr)
+        return 2
+    if result.status != "finished":
+        print(f"are-ref train: {result.message}", file=sys.stderr)
+        return 1
+    ev = result.final_eval
+    print(f"{args.algo} on {args.env}: {result.episodes} episodes, {result.steps} steps; final eval/return "
+          f"{ev['eval/return']:.4g} ± {ev['eval/return_std']:.3g} over {args.eval_episodes} episodes")
+    print(f"outputs in {result.out}")
+    return 0

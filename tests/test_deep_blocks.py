@@ -1,0 +1,306 @@
+"""The deep learners' building blocks: batched networks, nature's in-set parameterisations, the entropy estimators
+of Eq. 23 and Eq. 27, the dynamics model's Eq. 24, the replay buffer and the checkpoint plumbing."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from deep.adversary import categorical_kl, entropy_ball, gaussian_ball_shift, gaussian_shift_kl, kl_ball_tilt
+from deep.buffer import ReplayBuffer
+from deep.common import (
+    DivergenceError,
+    atomic_torch_save,
+    check_finite_losses,
+    check_finite_parameters,
+    exploration_scale,
+    rng_state,
+    seed_everything,
+    set_rng_state,
+)
+from deep.dynamics import BehaviourModel, GaussianDynamics
+from deep.entropy_estimates import (
+    LOG_2PI_E,
+    categorical_entropy,
+    gaussian_entropy_eq23,
+    joint_entropy_mc,
+    sample_log_probs,
+)
+from deep.nets import LoopMLP, StackedMLP, clip_grad_norm_per_member
+
+torch.set_num_threads(1)
+PROPERTY = settings(derandomize=True, deadline=None, max_examples=40)
+
+
+# ------------------------------------------------------------------------------------------------------------------
+# networks: batched == per-agent loop
+
+
+def test_stacked_and_loop_networks_are_the_same_function() -> None:
+    in_dims, out_dims = (3, 5, 4), (2, 1, 3)
+    torch.manual_seed(0)
+    stacked = StackedMLP(in_dims, out_dims, (8, 6), output_activation="tanh")
+    torch.manual_seed(0)
+    loop = LoopMLP(in_dims, out_dims, (8, 6), output_activation="tanh")
+    x = torch.zeros(3, 7, 5)
+    for i, d in enumerate(in_dims):
+        x[i, :, :d] = torch.randn(7, d)
+    # the same seed gives the same initial networks in both modes
+    torch.testing.assert_close(stacked(x), loop(x), rtol=1e-6, atol=1e-6)
+    for i in range(3):
+        torch.testing.assert_close(stacked.forward_member(i, x[i]), loop.forward_member(i, x[i]))
+    # padded outputs are zero, and copying weights keeps the equality
+    y = stacked(x)
+    assert torch.all(y[1, :, 1:] == 0) and torch.all(y[0, :, 2:] == 0)
+    torch.manual_seed(5)
+    other = LoopMLP(in_dims, out_dims, (8, 6), output_activation="tanh")
+    other.copy_from_stacked(stacked)
+    torch.testing.assert_close(other(x), stacked(x), rtol=1e-6, atol=1e-6)
+
+
+def test_per_member_gradient_clipping_matches_per_agent_clipping() -> None:
+    torch.manual_seed(1)
+    stacked = StackedMLP((4, 4), (2, 2), (5,))
+    loop = LoopMLP((4, 4), (2, 2), (5,))
+    loop.copy_from_stacked(stacked)
+    x = torch.randn(2, 9, 4) * torch.tensor([1.0, 30.0]).view(2, 1, 1)
+    for net in (stacked, loop):
+        net.zero_grad()
+        (net(x) ** 2).sum().backward()
+    n_stacked = clip_grad_norm_per_member(stacked, 0.5)
+    n_loop = clip_grad_norm_per_member(loop, 0.5)
+    torch.testing.assert_close(n_stacked, n_loop, rtol=1e-5, atol=1e-6)
+    member = loop.members[1]
+    total = torch.sqrt(sum((p.grad**2).sum() for p in member.parameters()))
+    assert float(total) == pytest.approx(0.5, rel=1e-4)
+    stacked_1 = torch.sqrt(sum((p.grad[1] ** 2).sum() for p in stacked.parameters()))
+    assert float(stacked_1) == pytest.approx(0.5, rel=1e-4)
+    with pytest.raises(ValueError, match="max_norm"):
+        clip_grad_norm_per_member(stacked, 0.0)
+
+
+def test_network_input_shape_is_checked() -> None:
+    net = StackedMLP((3,), (2,), (4,))
+    with pytest.raises(ValueError, match="expected input"):
+        net(torch.zeros(1, 5, 4))
+    with pytest.raises(ValueError, match="positive"):
+        StackedMLP((0,), (2,), (4,))
+
+
+# ------------------------------------------------------------------------------------------------------------------
+# nature's sets
+
+
+@st.composite
+def categorical_problems(draw: st.DrawFn) -> tuple[torch.Tensor, torch.Tensor, float]:
+    """A nominal distribution (possibly with zeros), adversary scores and a radius."""
+    n = draw(st.integers(2, 7))
+    logits = torch.tensor(draw(st.lists(st.floats(-6, 6), min_size=n, max_size=n)), dtype=torch.float64)
+    nu = torch.softmax(logits, dim=0)
+    zeros = draw(st.lists(st.booleans(), min_size=n, max_size=n))
+    keep = torch.tensor([not z for z in zeros])
+    keep[int(torch.argmax(nu))] = True
+    nu = torch.where(keep, nu, torch.zeros_like(nu))
+    nu = nu / nu.sum()
+    scores = torch.tensor(draw(st.lists(st.floats(-50, 50), min_size=n, max_size=n)), dtype=torch.float32)
+    rho = draw(st.sampled_from([0.0, 1e-4, 0.01, 0.1, 0.5, 1.5, 5.0]))
+    return nu, scores, rho
+
+
+@PROPERTY
+@given(categorical_problems())
+def test_kl_tilt_stays_in_the_ball(problem: tuple[torch.Tensor, torch.Tensor, float]) -> None:
+    """Property: for every score vector the tilt q is a distribution on the nominal's support with KL(q ‖ ν) ≤ ρ
+    (up to float32 rounding), and it is on the boundary unless the whole tilt path is inside the ball."""
+    nu, scores, rho = problem
+    log_nu = torch.where(nu > 0, nu.log(), torch.full_like(nu, -math.inf)).float()
+    log_q = kl_ball_tilt(log_nu, scores, rho)
+    q = log_q.double().exp()
+    assert abs(float(q.sum()) - 1.0) < 1e-5
+    assert torch.all(q[nu == 0] == 0)
+    kl = float(categorical_kl(log_q.double(), log_nu.double()))
+    assert kl <= rho + 1e-6
+    supp = nu > 0
+    z = scores.double()
+    top = z[supp].max()
+    kl_max = -math.log(float(nu[supp & (z == top)].sum()))  # KL of the limit vertex (β → ∞)
+    if rho < kl_max - 1e-3 and float(z[supp].max() - z[supp].min()) > 1e-3:
+        assert kl >= rho - 1e-4 * max(rho, 1.0) - 1e-6  # on the boundary
+
+
+def test_kl_tilt_radius_zero_is_the_nominal_and_gradients_flow() -> None:
+    nu = torch.tensor([0.5, 0.3, 0.2])
+    scores = torch.tensor([1.0, -2.0, 0.5], requires_grad=True)
+    torch.testing.assert_close(kl_ball_tilt(nu.log(), scores, 0.0).exp(), nu)
+    q = kl_ball_tilt(nu.log(), scores, 0.3).exp()
+    (q * torch.tensor([1.0, 0.0, 0.0])).sum().backward()
+    assert scores.grad is not None and torch.all(torch.isfinite(scores.grad)) and scores.grad.abs().sum() > 0
+    with pytest.raises(ValueError, match="same shape"):
+        kl_ball_tilt(nu.log(), torch.zeros(2), 0.1)
+
+
+def test_entropy_ball_is_the_entropy_set_of_eq8() -> None:
+    """The entropy set {H(ν) − H(q) ≤ ρ} as the KL ball around the uniform of radius ρ + log n − H(ν)."""
+    nu = torch.tensor([[0.7, 0.2, 0.1]], dtype=torch.float64)
+    h = categorical_entropy(nu.log())
+    log_u, r = entropy_ball(h, 0.2, torch.ones_like(nu, dtype=torch.bool))
+    q = kl_ball_tilt(log_u, torch.tensor([[3.0, -1.0, 0.0]], dtype=torch.float64), r).exp()
+    gap = float(h - categorical_entropy(q.log()))
+    assert gap == pytest.approx(0.2, abs=1e-6)
+
+
+@st.composite
+def gaussian_problems(draw: st.DrawFn) -> tuple[torch.Tensor, torch.Tensor, float]:
+    d = draw(st.integers(1, 6))
+    raw = torch.tensor(draw(st.lists(st.floats(-1e3, 1e3), min_size=d, max_size=d)))
+    sigma = torch.tensor(draw(st.lists(st.floats(1e-3, 10.0), min_size=d, max_size=d)))
+    rho = draw(st.sampled_from([0.0, 0.1, 0.5, 1.5, 4.0]))
+    return raw, sigma, rho
+
+
+@PROPERTY
+@given(gaussian_problems())
+def test_gaussian_shift_stays_in_the_kl_ball(problem: tuple[torch.Tensor, torch.Tensor, float]) -> None:
+    """Property: ½‖δ/σ‖² = KL(N(μ+δ, σ²) ‖ N(μ, σ²)) ≤ ρ for every raw output (‖δ/σ‖ ≤ √(2ρ))."""
+    raw, sigma, rho = problem
+    delta = gaussian_ball_shift(raw, sigma, rho)
+    assert float(gaussian_shift_kl(delta, sigma)) <= rho * (1 + 1e-6) + 1e-12
+    assert float(torch.linalg.norm(delta / sigma)) <= math.sqrt(2 * rho) * (1 + 1e-6) + 1e-12
+
+
+def test_gaussian_shift_masks_padding_and_reaches_the_interior() -> None:
+    raw = torch.tensor([[0.3, -0.2, 9.0]])
+    mask = torch.tensor([True, True, False])
+    delta = gaussian_ball_shift(raw, torch.ones(3), 0.5, mask)
+    assert float(delta[0, 2]) == 0.0
+    norm = float(torch.linalg.norm(delta))
+    expected = math.tanh(math.hypot(0.3, 0.2))  # √(2·0.5) = 1
+    assert norm == pytest.approx(expected, rel=1e-5)
+    with pytest.raises(ValueError, match="rho"):
+        gaussian_ball_shift(raw, torch.ones(3), -0.1)
+
+
+# ------------------------------------------------------------------------------------------------------------------
+# entropies (Eq. 23, Eq. 27) and the probabilistic models (Eq. 24)
+
+
+def test_eq23_is_the_gaussian_entropy() -> None:
+    logvar = torch.tensor([[0.0, math.log(4.0)]])
+    expected = 0.5 * (2 * LOG_2PI_E + math.log(4.0))
+    assert float(gaussian_entropy_eq23(logvar)) == pytest.approx(expected)
+    assert float(gaussian_entropy_eq23(logvar, torch.tensor([True, False]))) == pytest.approx(0.5 * LOG_2PI_E)
+
+
+def test_eq27_monte_carlo_converges_to_the_exact_joint_entropy() -> None:
+    """The MC estimate of Eq. 27 is within 5 standard errors of Σ_i H(π_i) (the factorised joint entropy)."""
+    gen = torch.Generator().manual_seed(3)
+    logits = torch.tensor([[[2.0, 0.0, -1.0]], [[0.0, 0.0, -math.inf]]])  # (n=2, B=1, A=3)
+    exact = float(categorical_entropy(logits).sum())
+    k = 20_000
+    lp = sample_log_probs(logits=logits, k=k, generator=gen)
+    est = float(joint_entropy_mc(lp)[0])
+    se = float((-lp.sum(dim=1)[:, 0]).std()) / math.sqrt(k)
+    assert abs(est - exact) < 5 * se
+    per = joint_entropy_mc(lp, torch.eye(2))[:, 0]
+    assert float(per[1]) == pytest.approx(math.log(2), abs=5 * se)
+    mean = torch.zeros(2, 1, 2)
+    logvar = torch.tensor([[[0.0, math.log(9.0)]], [[0.5, 0.0]]])
+    mask = torch.tensor([[True, True], [True, False]])
+    lpg = sample_log_probs(mean=mean, logvar=logvar, mask=mask, k=k, generator=gen)
+    exact_g = float(gaussian_entropy_eq23(logvar[0]) + gaussian_entropy_eq23(logvar[1], mask[1]))
+    se_g = float((-lpg.sum(dim=1)[:, 0]).std()) / math.sqrt(k)
+    assert abs(float(joint_entropy_mc(lpg)[0]) - exact_g) < 5 * se_g
+
+
+def test_eq24_negative_log_likelihood_by_hand() -> None:
+    torch.manual_seed(0)
+    model = GaussianDynamics(2, 1, (4,))
+    s, a, s2 = torch.randn(5, 2), torch.randn(5, 1), torch.randn(5, 2)
+    mean, logvar = model(s, a)
+    sigma = torch.exp(0.5 * logvar)
+    by_hand = ((s2 - mean) ** 2 / (2 * sigma**2) + torch.log(sigma)).sum(dim=1).mean()
+    torch.testing.assert_close(model.nll(s, a, s2), by_hand)
+    assert torch.all(logvar >= model.logvar_min - 1e-6) and torch.all(logvar <= model.logvar_max + 1e-6)
+    torch.testing.assert_close(model.entropy(s, a), gaussian_entropy_eq23(logvar))
+
+
+def test_behaviour_model_fits_executed_actions() -> None:
+    torch.manual_seed(0)
+    model = BehaviourModel((3, 3), (2, 3), True, (8,))
+    obs = torch.zeros(2, 64, 3)
+    actions = torch.zeros(2, 64, 3)
+    actions[0, :, 0] = 1.0
+    actions[1, :, 2] = 1.0
+    opt = torch.optim.Adam(model.parameters(), lr=0.05)
+    for _ in range(200):
+        opt.zero_grad()
+        model.nll(obs, actions).backward()
+        opt.step()
+    with torch.no_grad():
+        p = torch.softmax(model.logits(obs), dim=-1)
+    assert float(p[0, 0, 0]) > 0.95 and float(p[1, 0, 2]) > 0.95 and float(p[0, 0, 2]) == 0.0
+
+
+# ------------------------------------------------------------------------------------------------------------------
+# buffer and plumbing
+
+
+def _buffer() -> ReplayBuffer:
+    return ReplayBuffer(3, n_agents=2, obs_max=2, act_max=1, state_dim=2, delta_dim=1, row_dim=0)
+
+
+def _fields(v: float) -> dict[str, np.ndarray]:
+    return {"obs": np.full((2, 2), v), "state": np.full(2, v), "actions": np.full((2, 1), v),
+            "behaviour": np.ones(2), "delta": np.zeros(1), "rewards": np.full(2, v), "next_obs": np.full((2, 2), v),
+            "next_state": np.full(2, v), "terminated": np.zeros(()), "row": np.zeros(0)}
+
+
+def test_buffer_ring_sampling_and_round_trip() -> None:
+    buf = _buffer()
+    for v in range(5):
+        buf.add(**_fields(float(v)))
+    assert len(buf) == 3 and sorted(buf.all().rewards[:, 0].tolist()) == [2.0, 3.0, 4.0]
+    batch = buf.sample(8, np.random.default_rng(0))
+    assert batch.obs.shape == (8, 2, 2)
+    other = _buffer()
+    other.load_state_dict(buf.state_dict())
+    np.testing.assert_array_equal(other.all().state, buf.all().state)
+    with pytest.raises(ValueError, match="shape"):
+        buf.add(**{**_fields(0.0), "obs": np.zeros(3)})
+    with pytest.raises(ValueError, match="missing"):
+        buf.add(obs=np.zeros((2, 2)))
+
+
+def test_divergence_checks_name_the_network_and_step() -> None:
+    with pytest.raises(DivergenceError, match=r"losses/critic_1 at step 12"):
+        check_finite_losses({"losses/critic_0": 1.0, "losses/critic_1": float("nan")}, 12)
+    net = StackedMLP((2,), (1,), (3,))
+    check_finite_parameters({"critic": net}, 3)
+    with torch.no_grad():
+        net.weights[0][0, 0, 0] = float("inf")
+    with pytest.raises(DivergenceError, match=r"divergence in critic at step 7") as info:
+        check_finite_parameters({"critic": net}, 7)
+    assert info.value.network == "critic" and info.value.step == 7
+
+
+def test_rng_state_round_trip_and_atomic_save(tmp_path: object) -> None:
+    from pathlib import Path
+
+    seed_everything(4)
+    state = rng_state()
+    a = (np.random.rand(), torch.rand(1).item())  # noqa: NPY002 — the global generator is what is saved
+    set_rng_state(state)
+    b = (np.random.rand(), torch.rand(1).item())  # noqa: NPY002
+    assert a == b
+    path = Path(str(tmp_path)) / "x.pt"
+    atomic_torch_save({"v": 1}, path)
+    assert torch.load(path)["v"] == 1 and not list(path.parent.glob(".*tmp"))
+    assert exploration_scale(0, 1.0, 0.1, 100.0) == 1.0
+    assert exploration_scale(10**6, 1.0, 0.1, 100.0) == pytest.approx(0.1)
+    with pytest.raises(ValueError, match="decay"):
+        exploration_scale(0, 1.0, 0.1, 0.0)
