@@ -94,6 +94,11 @@ class TrainConfig:
     """Algorithm config preset: "paper" (Tables 2–3) or "tiny" (small networks, for tests and CI)."""
     config: dict[str, Any] = field(default_factory=dict)
     """Algorithm config overrides, field → value (strings are parsed to the field's type)."""
+    rho_env: float | None = None
+    """Per-source injected noise (Fig. 8's scaling study): environmental ρ. When this or ``rho_int`` is set,
+    the two radii replace ``noise`` (a source left None is off)."""
+    rho_int: float | None = None
+    """Per-source injected noise: interaction ρ (see ``rho_env``)."""
     train_noise: bool = True
     """Inject the noise during training too (Appendix B.3); False trains on the nominal environment."""
     radii_follow_noise: bool = True
@@ -119,6 +124,10 @@ class TrainConfig:
             )
         if self.noise not in NOISE_LEVELS:
             raise ValueError(f"unknown noise level {self.noise!r}: expected one of {', '.join(NOISE_LEVELS)}")
+        for name in ("rho_env", "rho_int"):
+            v = getattr(self, name)
+            if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0):
+                raise ValueError(f"{name} must be a radius >= 0 or None, got {v!r}")
         if self.preset not in ("paper", "tiny"):
             raise ValueError(f"unknown preset {self.preset!r}: expected 'paper' or 'tiny'")
         for name in ("episodes", "eval_episodes", "checkpoint_every"):
@@ -169,7 +178,15 @@ def _level(noise: str) -> float | None:
 def make_env_for(cfg: TrainConfig, *, noise: str | None, seed: int) -> MultiAgentEnv:
     """The run's environment with the named noise level (None or "none": nominal)."""
     level = None if noise in (None, "none") else noise
+    if level is not None and _per_source(cfg):
+        return make_env(cfg.env, rho_env=cfg.rho_env, rho_int=cfg.rho_int, seed=seed, discrete=cfg.discrete,
+                        episode_length=cfg.episode_length)
     return make_env(cfg.env, noise=level, seed=seed, discrete=cfg.discrete, episode_length=cfg.episode_length)
+
+
+def _per_source(cfg: TrainConfig) -> bool:
+    """Whether the run names per-source radii (``rho_env`` / ``rho_int``) instead of one level."""
+    return cfg.rho_env is not None or cfg.rho_int is not None
 
 
 def algorithm_overrides(cfg: TrainConfig) -> dict[str, Any]:
@@ -178,7 +195,12 @@ def algorithm_overrides(cfg: TrainConfig) -> dict[str, Any]:
     out: dict[str, Any] = dict(cls.config_class._tiny_overrides()) if cfg.preset == "tiny" else {}
     names = {f.name for f in dataclasses.fields(cls.config_class)}
     rho = _level(cfg.noise)
-    if cfg.radii_follow_noise and rho is not None:
+    if cfg.radii_follow_noise and _per_source(cfg):
+        for key in ("rho_int", "rho_env"):
+            value = getattr(cfg, key)
+            if key in names and key not in cfg.config and value is not None:
+                out[key] = value
+    elif cfg.radii_follow_noise and rho is not None:
         for key in ("rho_int", "rho_env"):
             if key in names and key not in cfg.config:
                 out[key] = rho

@@ -135,3 +135,17 @@ def test_bad_configs_are_named() -> None:
                       ({"preset": "huge"}, "preset"), ({"eval_every": -1}, "eval_every")):
         with pytest.raises(ValueError, match=match):
             TrainConfig(**kw)
+
+
+def test_per_source_radii_reach_env_and_adversaries() -> None:
+    """Fig. 8's scaling study: rho_env / rho_int replace the single level, per source."""
+    from deep.train import TrainConfig, algorithm_overrides, make_env_for
+
+    cfg = TrainConfig(env="tabular:matching_pennies", algo="are_ac", noise="mid", rho_env=1.5, rho_int=None,
+                      preset="tiny", progress=False, tensorboard=False)
+    over = algorithm_overrides(cfg)
+    assert over["rho_env"] == 1.5 and "rho_int" not in over
+    env = make_env_for(cfg, noise=cfg.noise, seed=0)
+    assert env.rho_env == 1.5 and env.rho_int is None  # type: ignore[attr-defined]
+    with pytest.raises(ValueError, match="rho_env"):
+        TrainConfig(env="tabular:matching_pennies", rho_env=-1.0)

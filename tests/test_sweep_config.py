@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import json
 from pathlib import Path
 from typing import Any
@@ -235,7 +234,6 @@ def test_estimate_from_a_number_and_from_benchmark_json(tmp_path: Path) -> None:
         load_throughput("-3")
 
 
-@pytest.mark.skipif(importlib.util.find_spec("deep.train") is None, reason="deep.train is not written yet")
 @pytest.mark.parametrize(
     "name", ["table1", "coop_nav", "ablation", "mujoco", "decomposition", "smoke", "noise_scaling"]
 )
@@ -246,8 +244,7 @@ def test_shipped_configs_pass_their_run_functions_check(name: str) -> None:
 
     cfg = load_config(CONFIGS / f"{name}.toml")
     fn = resolve_run_fn(cfg.run_fn)
-    if name == "noise_scaling" and "rho_env" not in {f.name for f in dataclasses.fields(TrainConfig)}:
-        pytest.xfail("deep.train.TrainConfig has no rho_env / rho_int fields (one radius per source) for Fig. 8")
+    assert {"rho_env", "rho_int"} <= {f.name for f in dataclasses.fields(TrainConfig)}
     for spec in cfg.runs:
         fn.check(dict(spec.params))  # type: ignore[attr-defined]
     assert estimate_cost(cfg, load_throughput(1000.0)).steps > 0

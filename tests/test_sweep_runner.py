@@ -8,7 +8,6 @@ workers) unless ``deep.train`` exists, for the test of the default run function.
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import json
 import os
 import shutil
@@ -323,27 +322,22 @@ def test_make_train_config_maps_params_and_names_unknown_keys(tmp_path: Path) ->
         make_train_config(_FakeTrainConfig, {"env": "x", "algo": "y", "seed": 1, "out": "/x"}, tmp_path)
 
 
-HAS_TRAIN = importlib.util.find_spec("deep.train") is not None
-
-
 def test_default_run_fn_refuses_what_train_config_lacks(tmp_path: Path) -> None:
     """Before any run starts: a parameter TrainConfig has no field for, or one the engine sets, is named."""
     cfg = parse_config(
         {
             "sweep": {"name": "t"},
-            "fixed": {"episodes": 2, "rho_env": 0.5},
+            "fixed": {"episodes": 2, "no_such_field": 0.5},
             "grid": {"env": ["simple_spread"], "algo": ["are_ac"], "seed": [1]},
         }
     )
-    with pytest.raises(ValueError, match="rho_env" if HAS_TRAIN else "deep.train"):
+    with pytest.raises(ValueError, match="no_such_field"):
         run_sweep(cfg, tmp_path / "s", progress=False)
     assert not (tmp_path / "s" / "runs").exists()
-    if HAS_TRAIN:
-        with pytest.raises(ValueError, match="'resume'"):
+    with pytest.raises(ValueError, match="'resume'"):
             train_run.check({"env": "simple_spread", "algo": "are_ac", "seed": 1, "resume": True})
 
 
-@pytest.mark.skipif(not HAS_TRAIN, reason="deep.train is not written yet")
 def test_train_run_resumes_from_a_dead_attempts_checkpoint(tmp_path: Path) -> None:
     """A retry finds deep.train's checkpoint in work/ and continues exactly: 1 + 1 episodes equal 2 straight."""
     params = dict(load_config(ROOT / "configs" / "smoke.toml").runs[0].params)
@@ -365,7 +359,6 @@ def train_run_final(run_dir: Path) -> float:
     return float(json.loads((run_dir / "result.json").read_text())["final_eval"]["eval/return"])
 
 
-@pytest.mark.skipif(not HAS_TRAIN, reason="deep.train is not written yet")
 def test_default_run_fn_trains_the_smoke_sweep(local_ray: None, tmp_path: Path) -> None:
     cfg = load_config(ROOT / "configs" / "smoke.toml")
     res = run_sweep(cfg, tmp_path / "smoke", progress=False)
@@ -379,10 +372,8 @@ def test_default_run_fn_trains_the_smoke_sweep(local_ray: None, tmp_path: Path) 
         assert {"episode", "charts/episodic_return", "eval/return"} <= set(header)
 
 
-HAS_DECOMPOSITION = importlib.util.find_spec("deep.decomposition") is not None
 
 
-@pytest.mark.skipif(not HAS_DECOMPOSITION, reason="deep.decomposition is not written yet")
 def test_decomposition_runs_feed_figs_6_and_7(local_ray: None, tmp_path: Path) -> None:
     """deep.decomposition as run function on 2 tabular games (tiny budget), then the report's Figs. 6–7 (bars for
     fewer than 3 environments; the radar is tested on synthetic data in test_sweep_report.py)."""
