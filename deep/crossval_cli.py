@@ -1,0 +1,148 @@
+"""``are-ref crossval``: the deep learners against the exact tabular ARE (a thin layer over :mod:`deep.crossval`).
+
+::
+
+    are-ref crossval [--games G ...] [--family kl|entropy ...] [--learners L ...] [--quick] [--out DIR]
+                     [--json PATH] [--seed N]
+
+Prints one row per (game, family, learner) — value error, exploitability, both as fractions of the reward range,
+and the tabular reference — and writes ``DIR/report.md`` with learning curves (``DIR/curves/*.png``: robust
+exploitability and agent 0's robust value along training, the tabular ARE value as a horizontal line), the learned
+policies as ``DIR/policies/*.npz`` (``agent_0``, … of shape (S, A_i)), and with ``--json`` one record per row with
+exactly the keys of :class:`deep.crossval.CrossvalRecord`. Every file is written atomically.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+__all__ = ["QUICK_GAMES", "add_crossval_parser", "format_table", "run_crossval_cmd", "write_report"]
+
+QUICK_GAMES = ("matching_pennies",)
+"""The ``--quick`` suite (``make demo``): one game, the kl family, ARE-AC and MADDPG, small budgets."""
+
+
+def add_crossval_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Register ``crossval`` on an ``argparse`` subparsers object; returns its parser."""
+    from deep.crossval import DEFAULT_GAMES, LEARNERS
+
+    p = subparsers.add_parser("crossval", help="check the deep learners against the exact tabular ARE",
+                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--games", nargs="+", default=None,
+                   help=f"games (built-ins, or random:SEED[:S[:A]]); default: {' '.join(DEFAULT_GAMES)}")
+    p.add_argument("--family", nargs="+", default=None, choices=("kl", "entropy"), help="set families (both)")
+    p.add_argument("--learners", nargs="+", default=None, choices=LEARNERS, help="learners (all seven)")
+    p.add_argument("--quick", action="store_true", help="small budgets (about a minute on 2 cores)")
+    p.add_argument("--out", default="runs/crossval", help="output folder (report, curves, policies)")
+    p.add_argument("--json", default=None, help="write the records as JSON to this path")
+    p.add_argument("--seed", type=int, default=0, help="seed of the tables and of the learners")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run_crossval_cmd)
+    return p
+
+
+def _frac(v: float, span: float) -> str:
+    return "-" if not math.isfinite(v) else f"{v / span:.4f}"
+
+
+def format_table(entries: Sequence[Any]) -> str:
+    """The printed table: game, family, learner, value error / ΔR, exploitability / ΔR, ARE value (tabular)."""
+    head = ("game", "family", "learner", "value err/ΔR", "expl/ΔR", "tabular V*(μ₀)", "ΔR")
+    rows = [head]
+    for e in entries:
+        r = e.record
+        rows.append((r.game, r.family, r.learner, _frac(r.value_error, r.reward_range),
+                     _frac(r.exploitability, r.reward_range), f"{e.reference_value:.4f}", f"{r.reward_range:g}"))
+    widths = [max(len(row[k]) for row in rows) for k in range(len(head))]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)) for row in rows]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
+def _plot(entry: Any, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from deep.crossval import atomic_write_bytes
+
+    c, r = entry.curve, entry.record
+    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(8, 3))
+    ax0.plot(c.episodes, c.value, marker="o", label="learned π (robust value, agent 0)")
+    ax0.axhline(entry.reference_value, color="k", ls="--", label="tabular ARE value")
+    ax0.set_xlabel("episode")
+    ax0.set_ylabel("V(μ₀)")
+    ax0.legend(fontsize=7)
+    ax1.plot(c.episodes, c.exploitability, marker="o")
+    ax1.axhline(0.0, color="k", ls="--")
+    ax1.set_xlabel("episode")
+    ax1.set_ylabel("robust exploitability")
+    fig.suptitle(f"{r.game} / {r.family} / {r.learner}", fontsize=9)
+    fig.tight_layout()
+    import io
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=80)
+    plt.close(fig)
+    atomic_write_bytes(buf.getvalue(), path)
+
+
+def write_report(entries: Sequence[Any], out: Path) -> Path:
+    """``out/report.md``: the table, the per-check errors, and one learning-curve figure per record."""
+    from deep.crossval import ADVERSARY_TOL, CRITIC_TOL, EXPLOITABILITY_TOL, atomic_write_text
+
+    lines = ["# Cross-validation: deep learners against the exact tabular ARE", "",
+             f"Tolerances (fractions of the reward range ΔR): adversaries {ADVERSARY_TOL}, critic {CRITIC_TOL}, "
+             f"ARE-AC exploitability {EXPLOITABILITY_TOL} (games with a unique ARE).", "", "```",
+             format_table(entries), "```", "", "## Checks", "",
+             "| game | family | learner | check | error/ΔR | tolerance/ΔR | pass |", "|-|-|-|-|-|-|-|"]
+    for e in entries:
+        r = e.record
+        for c in e.checks:
+            detail = ", ".join(f"{k} {v / r.reward_range:.2e}" for k, v in c.detail.items())
+            lines.append(f"| {r.game} | {r.family} | {r.learner} | {c.name} ({detail}) | "
+                         f"{c.error / r.reward_range:.2e} | {c.tolerance / r.reward_range:.2g} | "
+                         f"{'yes' if c.passed else '**no**'} |")
+    lines += ["", "## Learning curves", ""]
+    for e in entries:
+        r = e.record
+        name = f"{r.game.replace(':', '-')}__{r.family}__{r.learner}.png"
+        _plot(e, out / "curves" / name)
+        lines += [f"### {r.game} / {r.family} / {r.learner}", "", f"![curve](curves/{name})", "",
+                  f"policy: `{r.policy_file}`", ""]
+    return atomic_write_text("\n".join(lines) + "\n", out / "report.md")
+
+
+def run_crossval_cmd(args: argparse.Namespace) -> int:
+    """Run the suite as the arguments say; print the table; write the report (and the JSON). Returns 0, or 1 when
+    a check of ARE-AC fails its tolerance."""
+    import torch
+
+    from deep.crossval import DEFAULT_GAMES, LEARNERS, atomic_write_text, records_json, run_crossval
+
+    torch.set_num_threads(1)
+    quick = bool(args.quick)
+    games = tuple(args.games) if args.games else (QUICK_GAMES if quick else DEFAULT_GAMES)
+    families = tuple(args.family) if args.family else (("kl",) if quick else ("kl", "entropy"))
+    learners = tuple(args.learners) if args.learners else (("are_ac", "maddpg") if quick else LEARNERS)
+    out = Path(args.out)
+    entries: list[Any] = []
+    try:
+        records = run_crossval(games=games, families=families, learners=learners, quick=quick, out_dir=out,
+                               seed=args.seed, progress=not args.no_progress, entries=entries)
+    except ValueError as err:
+        print(f"are-ref crossval: error: {err}")
+        return 2
+    print(format_table(entries))
+    report = write_report(entries, out)
+    print(f"report: {report}")
+    if args.json:
+        atomic_write_text(records_json(records) + "\n", Path(args.json))
+        print(f"json: {args.json}")
+    failed = [e for e in entries if e.record.learner == "are_ac" and any(not c.passed for c in e.checks)]
+    return 1 if failed else 0

@@ -1,0 +1,171 @@
+"""The deep learners against the exact tabular ARE (:mod:`deep.crossval`, issue 6).
+
+Small random games (S ≤ 3, ≤ 3 actions) keep every example to a few seconds on one thread; the full suite and its
+numbers are in ``docs/crossval.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from are_ref import games
+from deep.crossval import (
+    ADVERSARY_TOL,
+    CRITIC_TOL,
+    CrossvalRecord,
+    check_adversaries,
+    check_critic,
+    exact_robust_q,
+    make_game,
+    reward_range,
+    spec_for,
+)
+from deep.crossval_cli import add_crossval_parser
+
+torch.set_num_threads(1)
+
+SETTINGS = settings(max_examples=2, deadline=None, derandomize=True,
+                    suppress_health_check=[HealthCheck.too_slow])
+
+
+@st.composite
+def small_problems(draw: st.DrawFn) -> tuple:
+    """A seeded random game (S ≤ 3, 2–3 actions per agent), a fixed critic table of the game's value scale and a
+    full-support policy; valid by construction."""
+    seed = draw(st.integers(0, 10_000))
+    n_states = draw(st.integers(1, 3))
+    n_actions = draw(st.integers(2, 3))
+    game = games.make("random", n_states=n_states, n_actions=n_actions, seed=seed, gamma=0.8)
+    rng = np.random.default_rng(seed)
+    q = rng.uniform(-3.0, 3.0, size=np.shape(game.rewards))
+    pol = [0.8 * rng.dirichlet(np.ones(c), size=game.n_states) + 0.2 / c for c in game.action_counts]
+    family = draw(st.sampled_from(["kl", "entropy"]))
+    return game, q, pol, family
+
+
+@SETTINGS
+@given(small_problems())
+def test_adversaries_reach_exact_worst_case(problem: tuple) -> None:
+    """Property: on a fixed critic table, ARE-AC's interaction adversary δ_ω and environment adversary P_ξ, trained
+    by the learner's own nature step, reach the exact worst case (are_ref.worst_case) within 1 % of ΔR."""
+    game, q, pol, family = problem
+    res = check_adversaries(game, q, pol, learner="are_ac", family=family, steps=150, seed=0)
+    assert res.tolerance == pytest.approx(ADVERSARY_TOL * reward_range(game))
+    assert set(res.detail) == {"interaction", "environment"}
+    assert res.passed, res
+
+
+@SETTINGS
+@given(small_problems())
+def test_critic_reaches_robust_fixed_point(problem: tuple) -> None:
+    """Property: with the policy fixed, ARE-AC's critic trained by its robust target and its adversaries reaches
+    tabular.robust_evaluate's robust Q-values within 2 % of ΔR."""
+    game, _, pol, family = problem
+    res = check_critic(game, pol, learner="are_ac", family=family, steps=50, seed=0)
+    assert res.tolerance == pytest.approx(CRITIC_TOL * reward_range(game))
+    assert res.passed, res
+
+
+def test_wrong_sign_adversary_is_caught() -> None:
+    """Property: an adversary trained in the wrong direction (ascending agent i's value) fails the same check."""
+    game = make_game("random:3:2:3")
+    rng = np.random.default_rng(3)
+    q = rng.uniform(-3.0, 3.0, size=np.shape(game.rewards))
+    pol = [0.8 * rng.dirichlet(np.ones(c), size=game.n_states) + 0.2 / c for c in game.action_counts]
+    good = check_adversaries(game, q, pol, steps=100)
+    bad = check_adversaries(game, q, pol, steps=100, sabotage="wrong_sign")
+    assert good.passed, good
+    assert not bad.passed and bad.error > 5 * bad.tolerance, bad
+
+
+def test_critic_without_adversary_is_caught() -> None:
+    """Property: a critic whose target drops nature (a nominal critic) fails the same check."""
+    game = games.make("random", n_states=2, n_actions=2, seed=5, gamma=0.8)
+    rng = np.random.default_rng(5)
+    pol = [0.8 * rng.dirichlet(np.ones(c), size=game.n_states) + 0.2 / c for c in game.action_counts]
+    good = check_critic(game, pol, steps=50)
+    bad = check_critic(game, pol, steps=50, sabotage="no_adversary")
+    assert good.passed, good
+    assert not bad.passed, bad
+
+
+def test_ablation_specs_and_reference() -> None:
+    """Property: the ablations are checked against the tabular structure and sources they stand for (EOM:
+    interaction off, IOM: environment off, GUM: both), and with the environment off the exact robust Q is the
+    nominal expectation of the robust value."""
+    assert spec_for("eom", "kl").rho_int is None and spec_for("eom", "kl").rho_env is not None
+    assert spec_for("iom", "kl").rho_env is None and spec_for("iom", "kl").rho_int is not None
+    gum = spec_for("gum", "entropy")
+    assert gum.rho_int is not None and gum.rho_env is not None and gum.structure == "rectangular"
+    game = make_game("two_state")
+    pol = [np.full((2, 2), 0.5), np.full((2, 2), 0.5)]
+    q = exact_robust_q(game, pol, spec_for("iom", "kl"))
+    from tabular import robust_evaluate
+
+    v = robust_evaluate(game, pol, 0, spec_for("iom", "kl")).values
+    np.testing.assert_allclose(q[0], game.rewards[0] + game.gamma * game.transitions @ v, atol=1e-9)
+
+
+@pytest.mark.parametrize("learner", ["eom", "iom", "gum"])
+def test_ablation_adversaries(learner: str) -> None:
+    """Property: each ablation's adversaries reach the exact worst case of the sources it keeps."""
+    game = make_game("random:2:2:2")
+    rng = np.random.default_rng(2)
+    q = rng.uniform(-3.0, 3.0, size=np.shape(game.rewards))
+    pol = [0.8 * rng.dirichlet(np.ones(c), size=game.n_states) + 0.2 / c for c in game.action_counts]
+    res = check_adversaries(game, q, pol, learner=learner, steps=100)
+    expected = {"eom": {"environment"}, "iom": {"interaction"}, "gum": {"interaction", "environment"}}[learner]
+    assert set(res.detail) == expected
+    assert res.passed, res
+
+
+def test_cli_quick_json_and_policies(tmp_path) -> None:
+    """Property: ``crossval --quick`` on one game writes the report, one JSON record per (game, family, learner)
+    with exactly the record's keys, and .npz policies of shape (S, A_i) per agent."""
+    parser = argparse.ArgumentParser(prog="are-ref")
+    sub = parser.add_subparsers(dest="command")
+    add_crossval_parser(sub)
+    out, js = tmp_path / "cv", tmp_path / "cv.json"
+    args = parser.parse_args(["crossval", "--quick", "--games", "matching_pennies", "--learners", "maddpg",
+                              "--out", str(out), "--json", str(js), "--no-progress"])
+    assert args.func(args) == 0
+    records = json.loads(js.read_text())
+    keys = set(CrossvalRecord.__dataclass_fields__)
+    assert len(records) == 1 and set(records[0]) == keys
+    assert records[0]["value_error"] is None and math.isfinite(records[0]["exploitability"])
+    game = make_game("matching_pennies")
+    with np.load(records[0]["policy_file"]) as z:
+        assert sorted(z.files) == ["agent_0", "agent_1"]
+        for i, c in enumerate(game.action_counts):
+            assert z[f"agent_{i}"].shape == (game.n_states, c)
+            np.testing.assert_allclose(z[f"agent_{i}"].sum(axis=1), 1.0, atol=1e-9)
+    assert (out / "report.md").exists() and list((out / "curves").glob("*.png"))
+
+
+E2E_GAMES = ("matching_pennies", "biased_rps")
+
+
+@pytest.mark.parametrize("name", E2E_GAMES)
+def test_end_to_end_certificate(name: str, tmp_path) -> None:
+    """Property: ARE-AC trained from scratch (seeded) yields a tabular policy whose robust exploitability is a
+    certificate: finite, ≥ 0, reproduced from the saved .npz by an independent tabular.robust_exploitability."""
+    from deep.crossval import train_end_to_end, write_policy_npz
+    from tabular import robust_exploitability
+
+    game = games.make(name, gamma=0.5)
+    curve = train_end_to_end(game, learner="are_ac", rho=0.5, episodes=12, episode_length=10, evals=2, seed=0,
+                             extra={"actor_lr": 1e-4})
+    assert len(curve.exploitability) == 2 and all(e >= -1e-9 and math.isfinite(e) for e in curve.exploitability)
+    path = write_policy_npz(curve.policy, tmp_path / "p.npz")
+    with np.load(path) as z:
+        pol = [z[f"agent_{i}"] for i in range(game.n_agents)]
+    again = robust_exploitability(game, pol, spec_for("are_ac", "kl", 0.5)).total
+    assert again == pytest.approx(curve.final_exploitability, abs=1e-9)
