@@ -19,7 +19,10 @@ $(STAMP): pyproject.toml Makefile
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/are-ref demo
+	$(BIN)/are-ref demo --out runs/demo
+	$(BIN)/are-ref check --quick --out runs/demo/audit
+	$(BIN)/are-ref crossval --quick --out runs/demo/crossval
+	@echo "reports: runs/demo/report.md, runs/demo/audit/audit.md, runs/demo/crossval/"
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
@@ -33,6 +36,7 @@ test: lint typecheck
 bench: $(STAMP)
 	$(BIN)/python -m benchmarks.bench_inner
 	$(BIN)/python -m benchmarks.bench_tabular
+	$(BIN)/python -m benchmarks.bench_deep --quick
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .mypy_cache .ruff_cache .hypothesis

@@ -40,7 +40,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from are_ref.entropy import kl_divergence
 from are_ref.spec import check_family
-from are_ref.worst_case import _base_and_radius, _solve_clarabel, _tilt, set_divergence, worst_case
+from are_ref.worst_case import _base_and_radius, _prepare, _solve_clarabel, _tilt, set_divergence, worst_case
 
 __all__ = ["StageResult", "solve_stage", "solve_stage_cvxpy", "STAGE_TOL"]
 
@@ -192,9 +192,33 @@ def solve_stage(
         upper = np.max(np.einsum("bkn,bn->bk", M2, q_cert), axis=1)
         miss = run & ((upper - inner.value) > 0.5 * tol * rng)
         if np.any(miss):
-            q_miss, iters_q = _nature_path(Ms[miss], m[miss], r[miss], tol)
-            q_cert[miss] = q_miss
+            q_miss, iters_q = _nature_path(Ms[miss], m[miss], r[miss], tol, q_cert[miss])
+            # keep the candidate with the lower bound (the path's q is feasible, but need not be better)
+            upper_miss = np.max(np.einsum("bkn,bn->bk", M2[miss], q_miss), axis=1)
+            take = np.flatnonzero(miss)[upper_miss < upper[miss]]
+            q_cert[take] = q_miss[upper_miss < upper[miss]]
             iters += iters_q
+            # Games whose KL constraint is slack at the optimum are LPs (ties in M make them degenerate), on
+            # which both paths' Newton systems lose their accuracy before the gap reaches tol. If a vertex
+            # q_lp of min_{q ∈ Δ(supp m)} max_k (Mq)_k (HiGHS) lies in the set, the stage game *is* that LP
+            # (U ⊆ Δ(supp m)): q_lp is nature's optimum and the LP's dual solution x_lp an optimal x.
+            upper = np.max(np.einsum("bkn,bn->bk", M2, q_cert), axis=1)
+            lp_rows, lp_x = [], []
+            for b in np.flatnonzero(miss & ((upper - inner.value) > tol * rng)):
+                lp = _lp_nature(Ms[b], m[b] > 0)
+                if lp is None or kl_divergence(lp[0], m[b]) > r[b]:
+                    continue
+                if np.max(M2[b] @ lp[0]) < upper[b]:
+                    q_cert[b] = lp[0]
+                lp_rows.append(b)
+                lp_x.append(lp[1])
+            if lp_rows:
+                rows, x_lp = np.array(lp_rows), np.array(lp_x)
+                cand = worst_case(np.einsum("bkn,bk->bn", M2[rows], x_lp), nu2[rows], r2[rows], family)
+                take = cand.value > inner.value[rows]
+                if np.any(take):
+                    x[rows[take]] = x_lp[take]
+                    inner = worst_case(np.einsum("bkn,bk->bn", M2, x), nu2, r2, family)
     # the dual bound: the best pure reply to a feasible q (the central path's, or the response itself)
     upper = np.max(np.einsum("bkn,bn->bk", M2, q_cert), axis=1)
     return StageResult(
@@ -205,6 +229,46 @@ def solve_stage(
         dual_q=q_cert.reshape(*lead, n),
         iterations=iters,
     )
+
+
+def _lp_nature(
+    Ms: NDArray[np.float64], supp: NDArray[np.bool_]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+    """min_{q ∈ Δ, q = 0 off supp, s} s s.t. Ms q ≤ s·1 by scipy's HiGHS: a vertex q and the multipliers x of
+    the payoff constraints (the agent's LP optimum), or None if HiGHS fails."""
+    from scipy.optimize import linprog
+
+    k, n = Ms.shape
+    cost = np.r_[np.zeros(n), 1.0]
+    a_ub = np.c_[Ms, -np.ones(k)]
+    a_eq = np.r_[np.ones(n), 0.0][None, :]
+    bounds = [(0.0, None if on else 0.0) for on in supp] + [(None, None)]
+    res = linprog(cost, A_ub=a_ub, b_ub=np.zeros(k), A_eq=a_eq, b_eq=[1.0], bounds=bounds, method="highs")
+    if res.status != 0:
+        return None
+    q = np.where(supp, np.clip(res.x[:n], 0.0, None), 0.0)
+    x = np.clip(-np.asarray(res.ineqlin.marginals, dtype=np.float64), 0.0, None)  # marginals are ≤ 0
+    if not (q.sum() > 0 and x.sum() > 0):
+        return None
+    return np.asarray(q / q.sum(), dtype=np.float64), x / x.sum()
+
+
+def _solve_rows(K: NDArray[np.float64], rhs: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Solve K[b] e[b] = rhs[b] for every b; least squares only for the rows whose K is singular.
+
+    (A least-squares solve of every row whenever one is singular truncates the small singular values of the
+    others' ill-conditioned but regular systems, and stalls their paths: the rows must not interact.)
+    """
+    try:
+        return np.asarray(np.linalg.solve(K, rhs[:, :, None])[:, :, 0], dtype=np.float64)
+    except np.linalg.LinAlgError:
+        out = np.empty_like(rhs)
+        for i in range(K.shape[0]):
+            try:
+                out[i] = np.linalg.solve(K[i], rhs[i])
+            except np.linalg.LinAlgError:
+                out[i] = np.linalg.lstsq(K[i], rhs[i], rcond=None)[0]
+        return out
 
 
 def _barrier(
@@ -218,7 +282,7 @@ def _barrier(
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """ψ = t·F(x, λ) + Σ log x + log λ, and the tilt q, log Z, KL(q ‖ m) at (x, λ)."""
     c = np.clip((x[:, None, :] @ Ms)[:, 0, :], 0.0, 1.0)
-    q, logz, kl, _ = _tilt(c, logm, supp, 1.0 / lam)
+    q, logz, kl, _ = _tilt(c, logm, supp, 1.0 / lam, need_var=False)
     F = -lam * logz - lam * r
     with np.errstate(divide="ignore", invalid="ignore"):
         psi = t * F + np.sum(np.log(x), axis=1) + np.log(lam)
@@ -248,6 +312,7 @@ def _central_path(
     mu = 16.0
     total = 0
     active = np.ones(B, dtype=bool)
+    cached = np.zeros(B, dtype=bool)  # the active set the gathered arrays below belong to
     for _stage in range(200):
         for _newton in range(60):
             a = active
@@ -255,12 +320,16 @@ def _central_path(
                 break
             total += 1
             xa, la, ta = x[a], lam[a], t[a]
-            Ma, lm, sp, ra = Ms[a], logm[a], supp[a], r[a]
+            if not np.array_equal(a, cached):  # gather the active rows only when the set changes
+                cached = a.copy()
+                Ma, lm, sp, ra = Ms[a], logm[a], supp[a], r[a]
+                J = np.empty((Ma.shape[0], k + 1, n))  # (b, k+1, n): rows M, then −c/λ
+                J[:, :k] = Ma
             psi, q, c, kl = _barrier(Ma, lm, sp, ra, xa, la, ta)
             # gradient and Hessian of ψ
             g = np.concatenate([ta[:, None] * (Ma @ q[:, :, None])[:, :, 0] + 1.0 / xa,
                                 (ta * (kl - ra) + 1.0 / la)[:, None]], axis=1)
-            J = np.concatenate([Ma, -(c / la[:, None])[:, None, :]], axis=1)  # (b, k+1, n)
+            J[:, k] = -(c / la[:, None])
             Jq = (J @ q[:, :, None])[:, :, 0]
             A = J - Jq[:, :, None]
             H = -(ta / la)[:, None, None] * ((A * q[:, None, :]) @ A.transpose(0, 2, 1))
@@ -277,10 +346,7 @@ def _central_path(
             K[:, : k + 1, k + 1] = eq
             K[:, k + 1, : k + 1] = eq
             rhs = np.concatenate([-gs, np.zeros((xa.shape[0], 1))], axis=1)
-            try:
-                sol = np.linalg.solve(K, rhs[:, :, None])[:, :, 0]
-            except np.linalg.LinAlgError:
-                sol = np.stack([np.linalg.lstsq(K[i], rhs[i], rcond=None)[0] for i in range(K.shape[0])])
+            sol = _solve_rows(K, rhs)
             e = sol[:, : k + 1]
             # Newton decrement² = gᵀe = −eᵀHe on the constraint's null space; the quadratic form avoids the
             # cancellation in gᵀe, whose entries grow like t
@@ -288,7 +354,7 @@ def _central_path(
             # centring accuracy: loose on intermediate stages, tight on the last
             converged = dec <= np.where(ta >= t_final, 1e-12, 1e-3)
             # fraction-to-boundary on the scaled step: 1 + e_j > 0
-            with np.errstate(divide="ignore", invalid="ignore"):
+            with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
                 smax = np.min(np.where(e < 0, -0.99 / e, np.inf), axis=1)
             s = np.minimum(1.0, smax)
             # inside the quadratic-convergence region take the (feasible) Newton step as it is: an Armijo test
@@ -300,6 +366,7 @@ def _central_path(
                 xa[qi] = xn / xn.sum(axis=1, keepdims=True)
                 la[qi] = la[qi] * (1.0 + s[qi] * e[qi, k])
             accept = converged | quad
+            stalled = np.zeros_like(accept)
             for _ls in range(60):
                 todo = ~accept
                 if not np.any(todo):
@@ -309,16 +376,23 @@ def _central_path(
                 ln = la[todo] * (1.0 + s[todo] * e[todo, k])
                 psin, _, _, _ = _barrier(Ma[todo], lm[todo], sp[todo], ra[todo], xn, ln, ta[todo])
                 ok = psin >= psi[todo] + 0.01 * s[todo] * dec[todo]
-                ok |= s[todo] < 1e-12
+                # a tiny step passes if ψ does not fall beyond its rounding (the Armijo test itself is lost
+                # in rounding at large t); one that lowers ψ more follows a direction of rounding noise
+                # (λ ~ 1e-11 at the end of a path whose KL constraint is slack): keep the point, never a
+                # worse one, and end the row's stage
+                tiny = s[todo] < 1e-12
+                ok |= tiny & (psin >= psi[todo] - 1e-12 * np.maximum(1.0, np.abs(psi[todo])))
+                stuck = ~ok & tiny
                 idx = np.flatnonzero(todo)
                 acc_i = idx[ok]
                 xa[acc_i] = xn[ok]
                 la[acc_i] = ln[ok]
                 accept[acc_i] = True
+                accept[idx[stuck]] = stalled[idx[stuck]] = True
                 s[idx[~ok]] *= 0.5
             x[a], lam[a] = xa, la
             sub = np.flatnonzero(a)
-            stage_done = converged
+            stage_done = converged | stalled
             # a row finished its centring step: leave the Newton loop for it this stage
             active[sub[stage_done]] = False
         # next barrier stage
@@ -332,7 +406,11 @@ def _central_path(
 
 
 def _nature_path(
-    Ms: NDArray[np.float64], m: NDArray[np.float64], r: NDArray[np.float64], tol: float
+    Ms: NDArray[np.float64],
+    m: NDArray[np.float64],
+    r: NDArray[np.float64],
+    tol: float,
+    q_start: NDArray[np.float64] | None = None,
 ) -> tuple[NDArray[np.float64], int]:
     """Nature's side: the central path of min_{q, s} s s.t. Mq ≤ s·1, KL(q ‖ m) ≤ r, q ∈ Δ(supp m).
 
@@ -345,7 +423,9 @@ def _nature_path(
     ns = supp.sum(axis=1)
     with np.errstate(divide="ignore"):
         logm = np.where(supp, np.log(m), 0.0)
-    q = m.copy()
+    # start at m or, given a feasible q_start, at (m + q_start)/2: KL(· ‖ m) ≤ r/2 there (KL is convex), and
+    # near nature's optimum (a path started at m needs ~log(1/m_j) steps to lift a q_j from m_j ~ 1e-300)
+    q = m.copy() if q_start is None else 0.5 * (m + q_start)
     s = np.max(np.einsum("bkn,bn->bk", Ms, q), axis=1) + 1.0
     tau = np.full(B, 1.0)
     tau_final = (k + ns + 2) / (0.1 * tol)
@@ -360,6 +440,10 @@ def _nature_path(
         ok = np.all(sig > 0, axis=1) & (D < r[sel]) & np.all(np.where(supp[sel], q > 0, True), axis=1)
         return np.where(ok, val, np.inf)
 
+    # the best (lowest max_k (Mq)_k) feasible q met on the path: the last one can be worse where the Newton
+    # systems lose accuracy at large τ on degenerate games (ties in M, many q_j → 0)
+    best_q = q.copy()
+    best_u = np.max(np.einsum("bkn,bn->bk", Ms, q), axis=1)
     active = np.ones(B, dtype=bool)
     for _stage in range(200):
         for _newton in range(60):
@@ -375,18 +459,20 @@ def _nature_path(
             gD = np.where(sp, lq - logm[sel] + 1.0, 0.0)
             w = 1.0 / sig  # (b, k)
             w2 = w * w
-            gq = np.einsum("bkn,bk->bn", Ma, w) + gD / slackD[:, None] - np.where(sp, 1.0 / qa, 0.0)
+            # the gradient in q scaled by q (q_j·∂/∂q_j): its −1/q_j term is −1, formed without 1/q_j (which
+            # overflows for subnormal q_j and divides by zero off the support)
+            gq_scaled = np.where(sp, qa * (np.einsum("bkn,bk->bn", Ma, w) + gD / slackD[:, None]) - 1.0, 0.0)
             gs = ta - w.sum(axis=1)
             Hqq = (Ma * w2[:, :, None]).transpose(0, 2, 1) @ Ma
             Hqq += (gD[:, :, None] * gD[:, None, :]) / (slackD**2)[:, None, None]
-            dq = np.where(sp, 1.0 / qa / slackD[:, None] + 1.0 / qa**2, 1.0)
-            Hqq = Hqq + np.einsum("bn,nj->bnj", dq, np.eye(n))
             Hsq = -np.einsum("bkn,bk->bn", Ma, w2)
             Hss = w2.sum(axis=1)
-            # scaled variables: dq_j = q_j e_j (off the support: fixed at 0), ds unscaled
+            # scaled variables: dq_j = q_j e_j (off the support: fixed at 0), ds = σ d (σ below)
             Dq = np.where(sp, qa, 0.0)
             K = np.zeros((sel.size, n + 2, n + 2))
             K[:, :n, :n] = Dq[:, :, None] * Hqq * Dq[:, None, :]
+            # the diagonal 1/(q_j·slackD) + 1/q_j², scaled by q_j² directly: 1/q_j² overflows for q_j ~ 1e-300
+            K[:, :n, :n] += np.einsum("bn,nj->bnj", np.where(sp, qa / slackD[:, None] + 1.0, 0.0), np.eye(n))
             K[:, :n, n] = Dq * Hsq
             K[:, n, :n] = Dq * Hsq
             K[:, n, n] = Hss
@@ -394,15 +480,21 @@ def _nature_path(
             K[:, n + 1, :n] = Dq
             off = ~sp
             K[:, :n, :n] += np.einsum("bn,nj->bnj", off.astype(float), np.eye(n))
-            rhs = np.concatenate([-Dq * gq, -gs[:, None], np.zeros((sel.size, 1))], axis=1)
-            sol = np.linalg.solve(K, rhs[:, :, None])[:, :, 0]
-            e, ds = np.where(sp, sol[:, :n], 0.0), sol[:, n]
-            full = np.concatenate([e, ds[:, None]], axis=1)
+            rhs = np.concatenate([-gq_scaled, -gs[:, None], np.zeros((sel.size, 1))], axis=1)
+            # scale s as q is scaled: ds = σ·d, σ = min_k (s − (Mq)_k); unscaled, the s row and column grow
+            # like 1/σ² (~1e20 at the end of a degenerate path) and the solve loses every digit
+            sgm = np.min(sig, axis=1)
+            K[:, n, :] *= sgm[:, None]
+            K[:, :, n] *= sgm[:, None]
+            rhs[:, n] *= sgm
+            sol = _solve_rows(K, rhs)
+            e, ds = np.where(sp, sol[:, :n], 0.0), sol[:, n] * sgm
+            full = np.concatenate([e, sol[:, n, None]], axis=1)  # in the scaled variables of K
             Kh = K[:, : n + 1, : n + 1].copy()
             Kh[:, :n, :n] -= np.einsum("bn,nj->bnj", off.astype(float), np.eye(n))
             dec = np.einsum("bi,bij,bj->b", full, Kh, full)  # = −gᵀ(step): the same cancellation-free form
             converged = dec <= np.where(ta >= tau_final[sel], 1e-12, 1e-3)
-            with np.errstate(divide="ignore", invalid="ignore"):
+            with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
                 smax = np.min(np.where(e < 0, -0.99 / e, np.inf), axis=1)
                 # keep s − (Mq)_k > 0 along the step as well (fraction to the boundary)
                 dsig = ds[:, None] - np.einsum("bkn,bn->bk", Ma, Dq * e)
@@ -419,6 +511,7 @@ def _nature_path(
                 quad[qi[~fine]] = False
             f0 = barrier(qa, sa, sel)
             accept = converged | quad
+            stalled = np.zeros_like(accept)
             for _ls in range(60):
                 todo = np.flatnonzero(~accept)
                 if todo.size == 0:
@@ -427,19 +520,28 @@ def _nature_path(
                 qn = qn / qn.sum(axis=1, keepdims=True)
                 sn = sa[todo] + step[todo] * ds[todo]
                 fn = barrier(qn, sn, sel[todo])
-                ok = (fn <= f0[todo] - 0.01 * step[todo] * dec[todo]) | (step[todo] < 1e-12)
+                ok = fn <= f0[todo] - 0.01 * step[todo] * dec[todo]
+                # as in _central_path: a tiny step passes if it is feasible and no worse beyond rounding; else
+                # keep the point (an infeasible q would void the certificate) and end the row's stage
+                tiny = step[todo] < 1e-12
+                ok |= tiny & (fn <= f0[todo] + 1e-12 * np.maximum(1.0, np.abs(f0[todo])))
+                stuck = ~ok & tiny
                 qa[todo[ok]] = qn[ok]
                 sa[todo[ok]] = sn[ok]
                 accept[todo[ok]] = True
+                accept[todo[stuck]] = stalled[todo[stuck]] = True
                 step[todo[~ok]] *= 0.5
             q[sel], s[sel] = qa, sa
-            active[sel[converged]] = False
+            u = np.max(np.einsum("bkn,bn->bk", Ma, qa), axis=1)
+            improved = u < best_u[sel]
+            best_q[sel[improved]], best_u[sel[improved]] = qa[improved], u[improved]
+            active[sel[converged | stalled]] = False
         finished = tau >= tau_final
         if np.all(finished):
             break
         tau = np.where(finished, tau, tau * 16.0)
         active = ~finished
-    return q, total
+    return best_q, total
 
 
 def solve_stage_cvxpy(M: ArrayLike, nominal_q: ArrayLike, radius: ArrayLike, family: str) -> StageResult:
@@ -453,6 +555,7 @@ def solve_stage_cvxpy(M: ArrayLike, nominal_q: ArrayLike, radius: ArrayLike, fam
 
     check_family(family)
     M2, nu2, r2, lead = _prepare_stage(M, nominal_q, radius)
+    _prepare(M2[:, 0, :], nu2, r2)  # validates nominal_q rows and radius, as solve_stage does
     B, k, n = M2.shape
     xs = np.empty((B, k))
     qs = np.empty((B, n))

@@ -197,32 +197,54 @@ def _phi(x: NDArray[np.float64]) -> NDArray[np.float64]:
 
 
 def _tilt(
-    cs: NDArray[np.float64], logm: NDArray[np.float64], supp: NDArray[np.bool_], beta: NDArray[np.float64]
+    cs: NDArray[np.float64],
+    logm: NDArray[np.float64],
+    supp: NDArray[np.bool_],
+    beta: NDArray[np.float64],
+    *,
+    need_var: bool = True,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Gibbs tilt p ∝ m e^{−βc} of rows with scaled costs cs ∈ [0, 1] on the support.
 
-    Returns p, log Z = log E_m e^{−βc}, D = KL(p ‖ m), and Var_p(c).
+    ``logm`` is log m on the support and −inf off it. Returns p, log Z = log E_m e^{−βc}, D = KL(p ‖ m), and
+    Var_p(c) (zeros unless ``need_var``: only the Newton iteration on β needs it).
     """
     b = beta[:, None]
-    m = np.exp(logm)
+    # divide: log1p(−1) = −inf in the log1p branch of large-β rows of a mixed batch (not selected)
     with np.errstate(under="ignore", invalid="ignore", divide="ignore"):
-        # log E_m e^{−βc}: log1p/expm1 for small β (no cancellation), log-sum-exp otherwise.
+        # log E_m e^{−βc}: log1p/expm1 for small β (no cancellation), log-sum-exp otherwise; a batch whose
+        # rows all fall on one side (the usual case) computes that branch only
         small = beta <= 1.0
-        lz_small = np.log1p(np.sum(np.where(supp, m * np.expm1(-b * cs), 0.0), axis=1))
-        a = np.where(supp, logm - b * cs, -np.inf)
-        amax = np.max(a, axis=1, keepdims=True)
-        lz_big = amax[:, 0] + np.log(np.sum(np.exp(a - amax), axis=1))
-        logz = np.where(small, lz_small, lz_big)
-        x = np.where(supp, -b * cs - logz[:, None], 0.0)  # log(p/m)
-        p = np.where(supp, m * np.exp(x), 0.0)
-        p = p / p.sum(axis=1, keepdims=True)
+        nbc = -b * cs
+        m = None
+        any_small, all_small = bool(np.any(small)), bool(np.all(small))
+        if any_small:
+            m = np.exp(logm)
+            lz_small = np.log1p(np.sum(np.where(supp, m * np.expm1(nbc), 0.0), axis=1))
+        if not all_small:
+            a = logm + nbc  # −inf off the support
+            amax = np.max(a, axis=1, keepdims=True)
+            lz_big = amax[:, 0] + np.log(np.sum(np.exp(a - amax), axis=1))
+        if all_small:
+            logz = lz_small
+        elif any_small:
+            logz = np.where(small, lz_small, lz_big)
+        else:
+            logz = lz_big
+        x = np.where(supp, nbc - logz[:, None], 0.0)  # log(p/m)
+        p = np.exp(logm + x)  # 0 off the support; not m·eˣ: eˣ overflows where m is subnormal
+        p /= p.sum(axis=1, keepdims=True)
         # D = Σ p log(p/m); where every |log(p/m)| is small that sum cancels, so use D = Σ m φ(log(p/m))
         d = np.sum(p * x, axis=1)
         near = np.max(np.abs(x), axis=1) < 1e-2
         if np.any(near):
+            m = np.exp(logm) if m is None else m
             d[near] = np.sum(np.where(supp[near], m[near] * _phi(x[near]), 0.0), axis=1)
-        mean = np.sum(p * cs, axis=1)
-        var = np.sum(p * (cs - mean[:, None]) ** 2, axis=1)
+        if need_var:
+            mean = np.sum(p * cs, axis=1)
+            var = np.sum(p * (cs - mean[:, None]) ** 2, axis=1)
+        else:
+            var = np.zeros_like(d)
     return p, logz, np.maximum(d, 0.0), var
 
 
@@ -249,7 +271,10 @@ def _solve_beta(
             break
         ua = u[act]
         beta = np.exp(ua)
-        _, _, d, var = _tilt(cs[act], logm[act], supp[act], beta)
+        if np.all(act):  # no gather (three (B, n) copies) while every row is still active
+            _, _, d, var = _tilt(cs, logm, supp, beta)
+        else:
+            _, _, d, var = _tilt(cs[act], logm[act], supp[act], beta)
         ra = r[act]
         below = d <= ra
         lo_a = np.where(below, ua, lo[act])
@@ -258,7 +283,7 @@ def _solve_beta(
             g = np.log(d) - np.log(ra)
         ok = np.abs(g) <= 0.1 * DIVERGENCE_RTOL  # relative accuracy of the divergence
         ok |= (hi_a - lo_a) < 1e-15 * np.maximum(1.0, np.abs(ua))
-        with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             gp = beta * beta * var / d
             un = ua - g / gp
         bad = ~np.isfinite(un) | (un <= lo_a) | (un >= hi_a)
@@ -298,18 +323,17 @@ def _worst_case_rows(
     if np.any(corner):
         p[corner] = np.where(argmin[corner], m[corner], 0.0) / m_star[corner, None]
         beta[corner] = np.inf
+    logz = np.zeros(B)
     if np.any(inner):
         beta[inner] = _solve_beta(cs[inner], logm[inner], supp[inner], r[inner])
-        p_in, _, _, _ = _tilt(cs[inner], logm[inner], supp[inner], beta[inner])
-        p[inner] = p_in
+        p[inner], logz[inner], _, _ = _tilt(cs[inner], logm[inner], supp[inner], beta[inner], need_var=False)
     mean_s = np.sum(p * cs, axis=1)
     value = cmin + rng * mean_s
     # dual bound at λ = 1/β:  −λ log E_m e^{−c/λ} − λ r  (scaled back), limits at β = 0 and β = ∞
     dual = value.copy()
     pos = inner & (beta > 0)
-    if np.any(pos):
-        _, logz, _, _ = _tilt(cs[pos], logm[pos], supp[pos], beta[pos])
-        dual[pos] = cmin[pos] + rng[pos] * (-(logz + r[pos]) / beta[pos])
+    if np.any(pos):  # log E_m e^{−βc} of the tilt above
+        dual[pos] = cmin[pos] + rng[pos] * (-(logz[pos] + r[pos]) / beta[pos])
     dual[corner] = cmin[corner]
     with np.errstate(divide="ignore"):
         lam = np.where(beta > 0, rng / np.where(beta > 0, beta, 1.0), np.inf)

@@ -1,0 +1,1 @@
+"""Benchmarks of are-ref: runnable modules (``python -m benchmarks.<name>``), not tests."""

@@ -1,0 +1,104 @@
+"""``are-ref check``: the audit from the command line (a thin layer over :func:`proofs_check.run_audit`).
+
+The lead's ``are_ref.cli`` wires it in with ``add_check_parser(subparsers)``; ``run_check(args)`` returns the
+exit status: 0 when the audit ran (whatever the verdicts), 1 when a check raised (recorded as inconclusive),
+2 on bad input (an unknown claim id, a bad ``--json`` path), with one line naming the problem.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+__all__ = ["add_check_parser", "run_check", "parse_claims"]
+
+
+def parse_claims(text: str | None) -> list[str] | None:
+    """``"thm3.2,eq7"`` → ``["thm3.2", "eq7"]``; None or "all" → None (every claim). Raises ValueError on an
+    unknown id (listing the valid ones) or an empty list."""
+    from proofs_check import CLAIMS
+
+    if text is None or text.strip().lower() == "all":
+        return None
+    items = [t.strip() for t in text.split(",") if t.strip()]
+    if not items:
+        raise ValueError("--claims is empty; give comma-separated claim ids, e.g. thm3.2,eq7")
+    unknown = [c for c in items if c not in CLAIMS]
+    if unknown:
+        raise ValueError(f"unknown claim(s) {', '.join(unknown)}; the claims are: {', '.join(CLAIMS)}")
+    return list(dict.fromkeys(items))
+
+
+def add_check_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Add the ``check`` subcommand to an argparse subparsers object and return its parser."""
+    from proofs_check import CLAIMS
+
+    p = subparsers.add_parser(
+        "check",
+        help="numerical audit of the paper's formal claims (writes DIR/audit.md, counterexample games)",
+        description="Test each formal claim of the paper by computation under each reading of its "
+        "definitions "
+        "and report a verdict (holds / equality / fails / inconclusive) with evidence.",
+    )
+    p.add_argument("--quick", action="store_true", help="the small version (well under 2 minutes on 2 cores)")
+    p.add_argument(
+        "--claims",
+        metavar="IDS",
+        default=None,
+        help=f"comma-separated claim ids (default: all): {','.join(CLAIMS)}",
+    )
+    p.add_argument(
+        "--json",
+        metavar="PATH",
+        default=None,
+        help="also write the verdicts as a JSON list of records (claim, reading, verdict, evidence, "
+        "counterexample)",
+    )
+    p.add_argument(
+        "--out",
+        metavar="DIR",
+        default="runs/audit",
+        help="folder for audit.md, the plots, records/ and counterexamples/ (default: runs/audit)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="random seed (default: 0); runs are reproducible")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run_check)
+    return p
+
+
+def run_check(args: argparse.Namespace) -> int:
+    """Run the audit for parsed ``args``; print the verdict table; return the exit status."""
+    from proofs_check.report import format_table, run_audit
+
+    try:
+        claims = parse_claims(args.claims)
+        if args.seed < 0:
+            raise ValueError(f"--seed must be a non-negative integer, got {args.seed}")
+        json_path = Path(args.json) if args.json else None
+        if json_path is not None and json_path.exists() and json_path.is_dir():
+            raise ValueError(f"--json {args.json}: is a folder, give a file path")
+    except ValueError as exc:
+        print(f"are-ref check: {exc}", file=sys.stderr)
+        return 2
+    report = run_audit(
+        claims,
+        quick=args.quick,
+        seed=args.seed,
+        out_dir=args.out,
+        progress=not getattr(args, "no_progress", False),
+    )
+    print(format_table(report.verdicts))
+    print(f"\n{len(report.verdicts)} verdicts in {report.runtime_s:.1f} s; report: {report.markdown_path}")
+    if json_path is not None:
+        from proofs_check.verdict import atomic_write_text
+
+        records = [
+            {k: r[k] for k in ("claim", "reading", "verdict", "evidence", "counterexample")}
+            for r in (v.to_record() for v in report.verdicts)
+        ]
+        atomic_write_text(json_path, json.dumps(records, indent=2) + "\n")
+        print(f"records: {json_path}")
+    return 1 if report.errors else 0
