@@ -261,8 +261,8 @@ def _validate(
 ) -> tuple[Array, Array, float, Array, Array, Array | None]:
     if not check:
         X0 = None if x is None else np.asarray(x, dtype=np.float64)
-        return (np.asarray(rewards, dtype=np.float64), np.asarray(transitions, dtype=np.float64), float(gamma),
-                np.asarray(nu, dtype=np.float64), np.asarray(V, dtype=np.float64), X0)
+        return (np.asarray(rewards, dtype=np.float64), np.asarray(transitions, dtype=np.float64),
+                float(gamma), np.asarray(nu, dtype=np.float64), np.asarray(V, dtype=np.float64), X0)
     R = _arr(rewards, "rewards")
     if R.ndim != 3:
         raise ValueError(f"rewards: needs shape (S, A_i, A_-i), got {R.shape}")

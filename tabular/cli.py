@@ -69,7 +69,8 @@ def add_solve_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--method", choices=METHODS, default="auto", help="solver (default auto)")
     p.add_argument("--tol", type=float, default=1e-6, help="exploitability tolerance (default 1e-6)")
     p.add_argument("--max-iter", type=int, default=500, help="iteration budget of the method (default 500)")
-    p.add_argument("--seed", type=int, default=0, help="the homotopy's prior: 0 uniform (default), k > 0 a seeded random prior")
+    p.add_argument("--seed", type=int, default=0,
+                   help="the homotopy's prior: 0 uniform (default), k > 0 a seeded random prior")
     p.add_argument("--json", metavar="OUT.json", default=None, help="also write the result as JSON")
     bar = p.add_mutually_exclusive_group()
     bar.add_argument("--progress", dest="progress", action="store_true", default=None,

@@ -134,8 +134,9 @@ def evaluate_arrays(
     """
     S = R.shape[0]
     V = np.zeros(S) if V0 is None else np.array(V0, dtype=np.float64)
-    R, P, gamma, nu, V, x = _validate(R, P, gamma, nu, V, x)  # once; the sweeps skip it
-    assert x is not None
+    R, P, gamma, nu, V, x_checked = _validate(R, P, gamma, nu, V, x)  # once; the sweeps skip it
+    assert x_checked is not None
+    x = x_checked
     contract = is_contraction(spec)
     res: BellmanResult | None = None
     residual = np.inf
