@@ -40,13 +40,19 @@ point of the path is
 equilibrium
 conditions (every support action has the same robust action value, x sums to 1, V_i = T_π V_i); when
 the result
-is a valid KKT point (x ≥ 0, no off-support action better) it is certified. No global guarantee: computing a
-general-sum equilibrium is PPAD-hard, the naive continuation in τ fails at turning points of the logit
-path, and
-for robust games the first-order conditions are sufficient for best responses only where x ↦ T_x V is concave
-(rectangular). It finds the limiting logit equilibrium of nondegenerate one-state games whose principal branch
-has no turning point (e.g. games with a unique equilibrium that the path reaches monotonically); otherwise the
-certificate tells. Dense Newton makes it practical for games with at most a few hundred unknowns
+is a valid KKT point (x ≥ 0, no off-support action better) it is certified. No global guarantee:
+computing a general-sum equilibrium is PPAD-hard, and for robust games the first-order
+conditions are sufficient for best responses only where x ↦ T_x V is concave (rectangular). The equilibrium
+returned is the first certified KKT point on the supports read off the path, which need not be the
+path's limit
+(on the 2 × 2 coordination game it is the mixed equilibrium, while the logit limit is the
+payoff-dominant one);
+``seed`` > 0 replaces the uniform prior of the logit response by a seeded random one (another path). It
+reproduces the unique equilibria of nondegenerate bimatrix games and an equilibrium of three-player
+games (tested
+against nashpy and gambit). Where nature's interaction constraint is slack on a face at the equilibrium (large
+ρ_int: the robust action values have a kink there) the continuation can stall; the result then says
+converged=False. Dense Newton makes it practical for games with at most a few hundred unknowns
 Σ_i S (A_i − 1) + N S.
 
 ``perturb_own`` (nature perturbs the agent's own action as well, Alg. 1 line 9): for ``entropy`` with the

@@ -319,6 +319,19 @@ def test_a_stalled_search_says_converged_false() -> None:
     assert res.exploitability.total > 1e-6
 
 
+def test_homotopy_is_deterministic_given_the_seed() -> None:
+    g = builtin.make("coordination")
+    runs = [solve_are(g, UncertaintySpec.nominal(), method="homotopy", seed=s) for s in (0, 0, 3)]
+    assert all(r.converged for r in runs)
+    for a, b in zip(runs[0].policy, runs[1].policy, strict=True):
+        np.testing.assert_array_equal(a, b)
+    # an equilibrium of the coordination game (pure (A, A), (B, B), or the mixed one), whatever the seed
+    mixed = builtin.coordination_mixed_equilibrium()
+    for r in runs:
+        x = r.policy[0][0]
+        assert np.allclose(x, [1, 0]) or np.allclose(x, [0, 1]) or np.allclose(x, mixed, atol=1e-9)
+
+
 def test_perturb_own_methods() -> None:
     g = builtin.make("two_state", gamma=0.5)
     ent = solve_are(g, UncertaintySpec("entropy", 0.3, 0.2, perturb_own=True))
