@@ -153,7 +153,8 @@ class BellmanResult:
     w : (S, k, n) float64
         The perturbed joint play; x ⊗ q, or nature's joint distribution when ``perturb_own``.
     p_bar : (S, k, n, S) float64
-        Nature's transition rows (P when the environment is off; the pooled solution for ``pooled``).
+        Nature's transition rows (the input kernel itself, not a copy, when the environment is off; the pooled
+        solution for ``pooled``).
     q_values : (S, k, n) float64
         R + γ P̄·V per joint action at nature's solution (so ``values`` = Σ w·q_values, up to the pooled
         multiplier term λ(Σ w d − ρ_env), which vanishes at the optimum).
@@ -407,7 +408,7 @@ def _shared_cost_worst_case(
         def tilt(rows: Index | None, b: Array) -> Array:
             """m e^{−β(c − c_min)} for the given rows (all rows when None), into E."""
             out = E if rows is None else np.empty((rows.size, n))
-            np.multiply.outer(-b, cs, out=out)
+            np.multiply((-b)[:, None], cs[None, :], out=out)  # (ufunc.outer with out= is far slower)
             if shifted:
                 out += (b * (shift if rows is None else shift[rows]))[:, None]
             with np.errstate(under="ignore"):
@@ -495,7 +496,7 @@ def environment_worst_case(
     q_nom = R + gamma * (P @ Vv)
     if rho is None or gamma == 0.0:
         nan = np.full(R.shape, np.nan)
-        return EnvironmentResult(q_nom, q_nom, q_nom, np.array(P), nan)
+        return EnvironmentResult(q_nom, q_nom, q_nom, P, nan)  # p_bar is the (read-only) kernel itself
     rho_f = float(rho)
     S = P.shape[0]
     rows = P.reshape(-1, S)
@@ -874,7 +875,7 @@ def nominal_operator(
     val = np.einsum("sa,sa->s", X, pay)
     w = X[:, :, None] * N[:, None, :]
     nan = np.full(S, np.nan)
-    return BellmanResult(val, val.copy(), val.copy(), X, N.copy(), w, np.array(P), Q, nan,
+    return BellmanResult(val, val.copy(), val.copy(), X, N.copy(), w, P, Q, nan,
                          np.full(R.shape, np.nan), True)
 
 

@@ -291,6 +291,21 @@ def _solve_beta(
         lo[act], hi[act] = lo_a, hi_a
         u[act] = np.where(ok, ua, un)
         done[act] = ok
+    # Rows Newton did not settle: plain bisection on the bracket, then its feasible end (D(lo) ≤ r), so the
+    # returned p is always in the set and the certificate reports any loss of optimality.
+    rest = np.flatnonzero(~done)
+    if rest.size:
+        lo_r, hi_r = lo[rest], hi[rest]
+        for _ in range(_MAX_ITER):
+            mid = 0.5 * (lo_r + hi_r)
+            _, _, d, _ = _tilt(cs[rest], logm[rest], supp[rest], np.exp(mid))
+            below = d <= r[rest]
+            lo_r = np.where(below, mid, lo_r)
+            hi_r = np.where(below, hi_r, mid)
+            if np.all(hi_r - lo_r < 1e-15 * np.maximum(1.0, np.abs(mid))):
+                break
+        u[rest] = lo_r
+        hi[rest] = hi_r
     # rows whose bracket never moved off the lower end: r is below D(e^{U_LO}) ~ 1e-35, treat β as 0
     return np.where(hi <= _U_LO, 0.0, np.exp(u))
 

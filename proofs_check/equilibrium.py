@@ -379,7 +379,7 @@ def _check_tabular(
             if spec.structure == "sequential":
                 suite = suite[:3]  # one candidate each (a sequential certificate is a search of seconds)
             for name, game in suite:
-                rows.append(_best_certified(game, name, spec, solve_are, robust_exploitability))
+                rows.append(_best_certified(game, name, spec, solve_are, robust_exploitability, quick))
             out.append(_verdict(rows, spec, out_dir))
     return out
 
@@ -397,6 +397,7 @@ def _best_certified(
     spec: UncertaintySpec,
     solve_are: Callable[..., Any],
     robust_exploitability: Callable[..., Any],
+    quick: bool = False,
 ) -> EquilibriumCase:
     scale = max(1.0, float(np.abs(game.rewards).max()) / (1.0 - game.gamma))
     tol = CERT_TOL * scale
@@ -417,6 +418,23 @@ def _best_certified(
         if bound <= tol:
             break
     assert best is not None
+    if quick and best.exploitability > tol and game.n_states == 1 and game.action_counts == (2, 2):
+        # quick run: the audit's own zoomed-grid search (seconds) before the solver's homotopy (tens of
+        # seconds); with one state the environment is inert, so the rectangular stage is every structure's
+        _, (x, y) = search_one_state(game, replace(spec, rho_env=None, structure="rectangular"))
+        cert = robust_exploitability(game, [x, y], spec)
+        case = EquilibriumCase(
+            name,
+            game,
+            spec,
+            _certified_total(cert),
+            (x, y),
+            "local",
+            "the audit's zoomed-grid search",
+            lower=float(cert.total),
+        )
+        if (case.exploitability, case.lower) < (best.exploitability, best.lower):
+            best = case
     # the solver runs where no candidate certifies; not for sequential, whose certificate cannot certify
     if best.exploitability > tol and spec.structure != "sequential":
         res = solve_are(game, spec, tol=tol)

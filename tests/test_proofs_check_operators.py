@@ -358,8 +358,7 @@ def test_tabular_certificate_path_when_available() -> None:
     from proofs_check.equilibrium import _best_certified, _certified_total, _tabular
 
     api = _tabular()
-    if api is None:
-        pytest.skip("tabular.solve_are / robust_exploitability not available")
+    assert api is not None, "tabular.solve_are / robust_exploitability must be importable"
     solve_are, robust_exploitability = api
     g = games.make("matching_pennies")
     spec = UncertaintySpec(family="kl", rho_int=0.3, rho_env=0.3, structure="rectangular")

@@ -1,9 +1,10 @@
 """Tests of are_ref.stage: the stage game max_x min_{q ∈ U} xᵀMq, its certificate, the cvxpy definition,
 golden games and reduces-to facts, regressions and input validation.
 
-Instance counts (both families together): ~5,000 stage games for the fast-only certificate properties,
-480 solved by both the fast solver and cvxpy/CLARABEL (30 examples × 8 games per family), ~600 checked against
-scipy's linprog (the reduces-to-LP properties), ~1,000 for the other reduces-to and invariance properties.
+Instance counts (both families together, counted on a full run): 480 stage games solved by both the fast
+solver and cvxpy/CLARABEL (30 examples × 8 games per family), 2,310 for the certificate property, 654 solved
+alone and in their batch, 1,182 for affine invariance, 3,332 for the radius-0 and k = 1 reduces-to facts and
+305 against scipy's HiGHS LP (the large-set reduces-to fact); ~8,300 fast stage games in all.
 """
 
 from __future__ import annotations

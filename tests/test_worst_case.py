@@ -1,9 +1,10 @@
 """Tests of are_ref.worst_case: the fast inner problem against its definition (cvxpy), its certificate, its
 reduces-to facts, its edge cases and its input validation.
 
-Instance counts (both families together): 1,440 rows solved by both the fast solver and cvxpy/CLARABEL
-(60 examples × 12 rows per family), ~25,000 rows for the fast-only certificate properties, ~7,000 for the
-monotonicity and invariance properties.
+Instance counts (both families together, counted on a full run): 1,440 rows solved by both the fast solver and
+cvxpy/CLARABEL in the property test (60 examples × 12 rows per family; ~5 ms each here) and 31 more in named
+tests; ~22,600 rows for the fast-only certificate and optimality-condition properties, ~30,000 (row, radius)
+pairs for monotonicity, ~7,900 for affine invariance; ~65,000 fast rows in all.
 """
 
 from __future__ import annotations
@@ -621,3 +622,15 @@ def test_nominal_tolerance_is_set_atol() -> None:
     nu[0] += 2 * SET_ATOL
     with pytest.raises(ValueError, match="not 1"):
         worst_case(GOOD_C, nu, 0.1, "kl")
+
+
+def test_regression_newton_unsettled_row_stays_in_the_set() -> None:
+    """Found by the audit (proofs_check): Newton did not settle on this row and the last iterate was returned,
+    outside the set (KL 5.07 > ρ). cvxpy/CLARABEL gives p ≈ (0.912, 0.088)."""
+    c = np.array([1.15528909, 0.61704371])
+    nu = np.array([0.99548369, 0.00451631])
+    res = worst_case(c, nu, 0.18125292, "kl")
+    ref = worst_case_cvxpy(c, nu, 0.18125292, "kl")
+    assert res.slack >= -1e-9
+    assert abs(float(res.value) - float(ref.value)) < 1e-7
+    assert abs(float(res.gap)) < 1e-9
