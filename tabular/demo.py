@@ -53,7 +53,7 @@ def demo_section(quick: bool = False) -> str:
     """Markdown for the demo report (and printed by ``are-ref demo``)."""
     from are_ref.demo import markdown_table
 
-    names = ["matching_pennies"] if quick else ["matching_pennies", "biased_rps", "two_state"]
+    names = ["matching_pennies"] if quick else ["matching_pennies", "biased_rps"]
     header, rows = comparison_rows(names)
     return (
         f"## 3. Certified AREs (Def. 3.5) at ρ_int = ρ_env = {RHO_MID} (the paper's mid level)\n\n"
