@@ -532,10 +532,10 @@ def _kkt_residual(
     """
     B, k, n = M.shape
     supp = m > 0
-    beta = np.exp(u)
+    beta = np.exp(np.minimum(u, 700.0))  # a diverging row gives a non-finite residual and is rejected
     c = np.einsum("bkn,bk->bn", M, x)
     cmin = np.min(np.where(supp, c, np.inf), axis=1)
-    with np.errstate(under="ignore"):
+    with np.errstate(under="ignore", over="ignore", invalid="ignore"):
         e = np.where(supp, m * np.exp(-beta[:, None] * np.where(supp, c - cmin[:, None], 0.0)), 0.0)
     Z = e.sum(axis=1)
     q = e / Z[:, None]
@@ -622,11 +622,12 @@ def _polish_stage(M: Array, m: Array, r: Array, x0: Array, beta0: Array) -> tupl
             ok[act[stalled]] = False
         # support check on the rows that converged
         F, _ = _kkt_residual(M, m, r, x, u, v, S_mask)
-        beta = np.exp(u)
+        beta = np.exp(np.minimum(u, 700.0))
         c = np.einsum("bkn,bk->bn", M, x)
         supp = m > 0
         cmin = np.min(np.where(supp, c, np.inf), axis=1)
-        e = np.where(supp, m * np.exp(-beta[:, None] * np.where(supp, c - cmin[:, None], 0.0)), 0.0)
+        with np.errstate(under="ignore", over="ignore", invalid="ignore"):
+            e = np.where(supp, m * np.exp(-beta[:, None] * np.where(supp, c - cmin[:, None], 0.0)), 0.0)
         q = e / e.sum(axis=1, keepdims=True)
         Mq = np.einsum("bkn,bn->bk", M, q)
         neg = S_mask & (x < -1e-13)
