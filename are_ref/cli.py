@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -25,7 +26,8 @@ __all__ = ["main", "build_parser", "resolve_game", "parse_params"]
 
 
 def parse_params(items: Sequence[str] | None) -> dict[str, Any]:
-    """Turn ``["k=v", ...]`` into keyword arguments; values are parsed as int, float, bool or left as text."""
+    """Turn ``["k=v", ...]`` into keyword arguments; values are parsed as int, float, bool, JSON (lists such as
+    ``landmarks=[[0,0],[1,1]]``) or left as text."""
     out: dict[str, Any] = {}
     for item in items or []:
         if "=" not in item:
@@ -39,11 +41,11 @@ def parse_params(items: Sequence[str] | None) -> dict[str, Any]:
         if low in ("true", "false"):
             value = low == "true"
         else:
-            for cast in (int, float):
+            for cast in (int, float, json.loads):
                 try:
                     value = cast(raw)
                     break
-                except ValueError:
+                except ValueError:  # json.JSONDecodeError is a ValueError
                     continue
         out[key] = value
     return out

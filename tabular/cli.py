@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from are_ref import games
-from are_ref.game import Game, load_game
+from are_ref.game import Game
 from are_ref.spec import FAMILIES, STRUCTURES, UncertaintySpec
 from tabular.are import METHODS, AREResult, solve_are
 
@@ -80,33 +80,11 @@ def add_solve_parser(subparsers: Any) -> argparse.ArgumentParser:
     return p
 
 
-def _param_value(text: str) -> Any:
-    for cast in (int, float):
-        try:
-            return cast(text)
-        except ValueError:
-            pass
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError:
-        return text
-
-
 def _load(spec_text: str, params: list[str]) -> Game:
-    path = Path(spec_text)
-    if path.suffix.lower() in (".json", ".npz") or path.exists():
-        if params:
-            raise ValueError(f"{spec_text}: --param applies to built-in games only")
-        if not path.exists():
-            raise ValueError(f"{spec_text}: no such game file")
-        return load_game(path)
-    kwargs: dict[str, Any] = {}
-    for item in params:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise ValueError(f"--param: expected KEY=VALUE, got {item!r}")
-        kwargs[key.strip()] = _param_value(value.strip())
-    return games.make(spec_text, **kwargs)
+    """The game named on the command line: the core's file-or-built-in resolution (``are_ref.cli``)."""
+    from are_ref.cli import parse_params, resolve_game
+
+    return resolve_game(spec_text, parse_params(params))
 
 
 def _table(game: Game, result: AREResult) -> str:
