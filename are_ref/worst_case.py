@@ -29,7 +29,10 @@ so one solver serves both (:func:`worst_case`). Over a KL ball the minimiser is 
 
 KL(p_β ‖ m) increases in β from 0 (β = 0) to −log m(argmin c) (β → ∞), with d KL/dβ = β Var_{p_β}(c), so the
 single scalar β is found by a safeguarded Newton iteration on log KL as a function of log β, kept inside a bracket
-that bisection shrinks whenever Newton leaves it. Edge cases are closed-form:
+that bisection shrinks whenever Newton leaves it. The fast path (:func:`_newton_moments`) evaluates D and its
+derivative from the tilt's first two moments alone (KL(p_β ‖ m) = −β E_p c − log E_m e^{−βc}), one exponential
+per entry per iteration into preallocated buffers; rows where that difference would cancel (tiny radii) go to the
+reference path (:func:`_solve_beta`, whose divergence is a cancellation-free series). Edge cases are closed-form:
 
 - r ≥ −log m(argmin c) (for entropy: h ≤ log |argmin c|): p = m restricted to the argmin set, λ = 0;
 - r = 0: p = m (kl at ρ = 0 returns the nominal), λ = ∞;
@@ -72,6 +75,8 @@ DIVERGENCE_RTOL = 1e-11
 
 _U_LO, _U_HI = -40.0, 40.0  # bracket on u = log β for costs scaled to [0, 1]
 _MAX_ITER = 200
+_MAX_LOG_STEP = 3.0  # largest Newton step in log β of the moment path
+_MAX_FAST_ITER = 30  # moment Newton iterations before a row is handed to the bracketed path
 
 
 @dataclass(frozen=True)
@@ -310,39 +315,158 @@ def _solve_beta(
     return np.where(hi <= _U_LO, 0.0, np.exp(u))
 
 
+def _newton_moments(
+    cs: NDArray[np.float64], m: NDArray[np.float64], r: NDArray[np.float64]
+) -> tuple[
+    NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64],
+    NDArray[np.bool_],
+]:
+    """β with KL(p_β ‖ m) = r for each row by Newton on log D(log β), from the tilt's first two moments only.
+
+    The fast path of :func:`_solve_beta`. Costs cs ∈ [0, 1] with min 0 on the support (so the argmin entry gives
+    e⁰ = 1 and Z ≥ m(argmin) > 0 without a log-sum-exp), m the base (zero off the support, where cs = 0). One
+    iteration is one exponential per entry into preallocated buffers, and three row reductions:
+
+    Z = Σ m e^{−βc}, S₁ = Σ m e^{−βc} c, S₂ = Σ m e^{−βc} c², and, with p_β = m e^{−βc} / Z,
+    KL(p_β ‖ m) = Σ p_β(−βc − log Z) ⇔ D = −β S₁/Z − log Z,   dD/dβ = β Var_{p_β}(c) = β (S₂/Z − (S₁/Z)²).
+
+    D is a difference of two terms of size β·E_p c; rounding is ≈ 4 ε (β E_p c + |log Z|). A row is accepted only
+    where that bound is below 1 % of the tolerance DIVERGENCE_RTOL·r (else — tiny radii, where D cancels — it is
+    left to :func:`_solve_beta`, whose tilt sums D in a cancellation-free series). The working set is compacted
+    when a third of it has converged, so the arrays are gathered a few times, not every iteration.
+
+    Returns β, p (rows ``done`` only), log Z, E_p c, D and the mask ``done`` of the rows settled here.
+    """
+    B, n = cs.shape
+    eps = np.finfo(np.float64).eps
+    w = np.empty_like(cs)
+    wc = np.empty_like(cs)
+    np.multiply(m, cs, out=w)
+    mean_m = np.add.reduce(w, axis=1)
+    var_m = np.maximum(np.einsum("ij,ij->i", w, cs) - mean_m * mean_m, 1e-300)
+    # small-β expansion D ≈ β² Var_m(c) / 2 as the starting point
+    u_all = np.clip(0.5 * np.log(2.0 * r / var_m), _U_LO + 1, _U_HI - 1)
+    beta_out = np.zeros(B)
+    p_out = np.empty_like(cs)
+    logz_out = np.zeros(B)
+    mean_out = np.zeros(B)
+    d_out = np.zeros(B)
+    done = np.zeros(B, dtype=bool)
+    idx = np.arange(B)
+    C, Mm, R, u = cs, m, r, u_all
+    lo = np.full(B, _U_LO)
+    hi = np.full(B, _U_HI)
+    live = np.ones(B, dtype=bool)
+    for _ in range(_MAX_FAST_ITER):
+        nb = idx.size
+        if nb == 0:
+            break
+        W, WC = w[:nb], wc[:nb]
+        beta = np.exp(u)
+        np.multiply(C, -beta[:, None], out=W)
+        with np.errstate(under="ignore"):
+            np.exp(W, out=W)
+        W *= Mm
+        Z = np.add.reduce(W, axis=1)
+        np.multiply(W, C, out=WC)
+        mean = np.add.reduce(WC, axis=1) / Z
+        var = np.maximum(np.einsum("ij,ij->i", WC, C) / Z - mean * mean, 0.0)
+        logz = np.log(Z)
+        d = -beta * mean - logz
+        trusted = 4.0 * eps * (beta * mean + np.abs(logz) + np.abs(d)) <= 0.01 * DIVERGENCE_RTOL * R
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            g = np.log(d) - np.log(R)
+            un = u - g / (beta * beta * var / d)
+        below = d <= R
+        lo = np.where(below, u, lo)
+        hi = np.where(below, hi, u)
+        ok = live & trusted & (np.abs(g) <= 0.1 * DIVERGENCE_RTOL)
+        # log D is increasing and concave in log β, so Newton overshoots at most once (to the left, where the
+        # curve is flat) and then climbs monotonically: cap the step at e³ in β, bisect if it leaves the bracket
+        un = np.clip(un, u - _MAX_LOG_STEP, u + _MAX_LOG_STEP)
+        bad = ~np.isfinite(un) | (un <= lo) | (un >= hi)
+        u = np.where(ok | ~live, u, np.where(bad, 0.5 * (lo + hi), un))
+        if np.any(ok):
+            k = np.flatnonzero(ok)
+            rows = idx[k]
+            done[rows] = True
+            beta_out[rows] = beta[k]
+            p_out[rows] = W[k] / Z[k, None]
+            logz_out[rows] = logz[k]
+            mean_out[rows] = mean[k]
+            d_out[rows] = d[k]
+            live &= ~ok
+        # untrusted rows leave for the cancellation-free path
+        live &= trusted | ~live
+        n_live = int(np.count_nonzero(live))
+        if n_live < 0.67 * nb:
+            k = np.flatnonzero(live)
+            idx, C, Mm, R, u, lo, hi, live = idx[k], C[k], Mm[k], R[k], u[k], lo[k], hi[k], live[k]
+    return beta_out, p_out, logz_out, mean_out, d_out, done
+
+
 def _worst_case_rows(
     c: NDArray[np.float64], m: NDArray[np.float64], r: NDArray[np.float64]
 ) -> tuple[NDArray[np.float64], ...]:
     """Minimise c·p over KL(p ‖ m) ≤ r, row by row. Returns value, p, dual, λ, divergence of p."""
     B, n = c.shape
     supp = m > 0
-    big = np.finfo(np.float64).max
-    cmin = np.min(np.where(supp, c, big), axis=1)
-    cmax = np.max(np.where(supp, c, -big), axis=1)
+    full = bool(np.all(supp))
+    if full:
+        cmin = np.min(c, axis=1)
+        cmax = np.max(c, axis=1)
+    else:
+        big = np.finfo(np.float64).max
+        cmin = np.min(np.where(supp, c, big), axis=1)
+        cmax = np.max(np.where(supp, c, -big), axis=1)
     rng = cmax - cmin
     const = rng <= 0
     scale = np.where(const, 1.0, rng)
-    cs = np.where(supp, (c - cmin[:, None]) / scale[:, None], 0.0)
-    cs = np.clip(cs, 0.0, 1.0)
-    with np.errstate(divide="ignore"):
-        logm = np.where(supp, np.log(m), -np.inf)
+    cs = np.subtract(c, cmin[:, None])
+    cs /= scale[:, None]
+    np.clip(cs, 0.0, 1.0, out=cs)
+    if not full:
+        cs[~supp] = 0.0
     argmin = supp & (cs == 0.0)
-    m_star = np.sum(np.where(argmin, m, 0.0), axis=1)
-    kl_max = -np.log(m_star)
+    m_star = np.einsum("ij,ij->i", m, argmin)
+    with np.errstate(divide="ignore"):
+        kl_max = -np.log(m_star)
 
-    p = m.copy()
-    beta = np.zeros(B)
     corner = ~const & (r >= kl_max)  # the whole argmin set is reachable: λ = 0
     zero = ~const & ~corner & (r <= 0.0)
     inner = ~const & ~corner & ~zero
+    every = bool(np.all(inner))
+    p = np.empty_like(m) if every else m.copy()
+    beta = np.zeros(B)
+    logz = np.zeros(B)
+    mean_s = np.zeros(B)
+    div = np.zeros(B)
+    fresh = np.zeros(B, dtype=bool)  # rows whose divergence is still to be computed from p
     if np.any(corner):
         p[corner] = np.where(argmin[corner], m[corner], 0.0) / m_star[corner, None]
         beta[corner] = np.inf
-    logz = np.zeros(B)
+        fresh |= corner
     if np.any(inner):
-        beta[inner] = _solve_beta(cs[inner], logm[inner], supp[inner], r[inner])
-        p[inner], logz[inner], _, _ = _tilt(cs[inner], logm[inner], supp[inner], beta[inner], need_var=False)
-    mean_s = np.sum(p * cs, axis=1)
+        ii = slice(None) if every else np.flatnonzero(inner)
+        bi, pi, lzi, mi, di, ok = _newton_moments(cs[ii], m[ii], r[ii])
+        if every:
+            p, beta, logz, mean_s, div = pi, bi, lzi, mi, di
+            slow = np.flatnonzero(~ok)
+        else:
+            rows = np.flatnonzero(inner)
+            good, slow = rows[ok], rows[~ok]
+            p[good], beta[good], logz[good], mean_s[good], div[good] = pi[ok], bi[ok], lzi[ok], mi[ok], di[ok]
+        if slow.size:  # tiny radii (D cancels) and rows Newton did not settle: the cancellation-free path
+            with np.errstate(divide="ignore"):
+                logm = np.where(supp[slow], np.log(m[slow]), -np.inf)
+            beta[slow] = _solve_beta(cs[slow], logm, supp[slow], r[slow])
+            p[slow], logz[slow], _, _ = _tilt(cs[slow], logm, supp[slow], beta[slow], need_var=False)
+            fresh[slow] = True
+    done_mean = inner & ~fresh
+    if not np.all(done_mean):
+        other = np.flatnonzero(~done_mean)
+        mean_s[other] = np.einsum("ij,ij->i", p[other], cs[other])
+        div[other] = kl_divergence(p[other], m[other])
     value = cmin + rng * mean_s
     # dual bound at λ = 1/β:  −λ log E_m e^{−c/λ} − λ r  (scaled back), limits at β = 0 and β = ∞
     dual = value.copy()
@@ -353,7 +477,6 @@ def _worst_case_rows(
     with np.errstate(divide="ignore"):
         lam = np.where(beta > 0, rng / np.where(beta > 0, beta, 1.0), np.inf)
     lam = np.where(const | corner, 0.0, lam)
-    div = kl_divergence(p, m)
     return value, p, dual, lam, div
 
 

@@ -23,6 +23,9 @@ from are_ref.worst_case import (
     DIVERGENCE_RTOL,
     SET_ATOL,
     WorstCaseResult,
+    _newton_moments,
+    _solve_beta,
+    _tilt,
     in_set,
     set_divergence,
     worst_case,
@@ -634,3 +637,40 @@ def test_regression_newton_unsettled_row_stays_in_the_set() -> None:
     assert res.slack >= -1e-9
     assert abs(float(res.value) - float(ref.value)) < 1e-7
     assert abs(float(res.gap)) < 1e-9
+
+
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(2, 60), log_r_lo=st.floats(-12.0, -1.0))
+@settings(derandomize=True, deadline=None, max_examples=40)
+def test_moment_newton_matches_bracketed_newton(seed: int, n: int, log_r_lo: float) -> None:
+    """Property: the fast path (:func:`_newton_moments`, β from the tilt's moments) and the reference path
+    (:func:`_solve_beta` with the cancellation-free tilt) find the same β and p on every row the fast path
+    accepts; the rows it declines are those where its divergence would cancel (tiny radii), never silently
+    wrong ones, and its divergence D = −β E_p c − log Z equals KL(p ‖ m) computed from p."""
+    rng = np.random.default_rng(seed)
+    B = 64
+    c = rng.normal(size=(B, n))
+    m = rng.dirichlet(np.full(n, 0.5), size=B)
+    m = np.maximum(m, 1e-12)
+    m /= m.sum(axis=1, keepdims=True)
+    r = np.exp(rng.uniform(log_r_lo, np.log(2.0), size=B))
+    cs = (c - c.min(axis=1, keepdims=True)) / np.ptp(c, axis=1, keepdims=True)
+    kl_max = -np.log(np.sum(np.where(cs == 0.0, m, 0.0), axis=1))
+    inside = r < kl_max
+    cs, m, r = cs[inside], m[inside], r[inside]
+    if r.size == 0:
+        return
+    beta, p, _, mean, d, done = _newton_moments(cs, m, r)
+    supp = m > 0
+    ref_beta = _solve_beta(cs, np.log(m), supp, r)
+    ref_p, _, _, _ = _tilt(cs, np.log(m), supp, ref_beta, need_var=False)
+    assert np.all(np.abs(beta[done] - ref_beta[done]) <= 1e-8 * ref_beta[done])
+    assert np.allclose(p[done], ref_p[done], rtol=0, atol=1e-10)
+    assert np.allclose(mean[done], np.sum(ref_p[done] * cs[done], axis=1), rtol=0, atol=1e-10)
+    assert np.all(np.abs(d[done] - kl_divergence(p[done], m[done])) <= 1e-9 * r[done] + 1e-15)
+    # every row declined is one whose divergence cancels: its rounding bound 4ε(β E_p c + |log Z| + D) is, at the
+    # reference solution, within a factor 10 of the acceptance threshold 0.01·DIVERGENCE_RTOL·r (or beyond it)
+    no = ~done
+    z = np.sum(m[no] * np.exp(-ref_beta[no, None] * cs[no]), axis=1)
+    mu = np.sum(ref_p[no] * cs[no], axis=1)
+    rounding = 4 * np.finfo(float).eps * (ref_beta[no] * mu + np.abs(np.log(z)) + r[no])
+    assert np.all(rounding > 0.1 * 0.01 * DIVERGENCE_RTOL * r[no])
