@@ -22,9 +22,14 @@ Fast reformulation (:func:`solve_stage`). Writing the set as a KL ball of radius
 a smooth jointly concave problem in k + 1 variables (F is the perspective of a concave function of a linear map).
 Its derivatives, with q the Gibbs tilt of m at costs Mᵀx and temperature λ:
 ∇ₓF = M q, ∂_λ F = KL(q ‖ m) − r, ∇²F = −(1/λ) J Cov_q Jᵀ with J = [M; −(Mᵀx)ᵀ/λ].
-We follow the central path of max t·F + Σ log x_k + log λ s.t. Σ x = 1 by damped Newton steps in scaled variables
-(x_k, λ multiply the step, which makes the Newton systems well conditioned near the boundary), batched over all
-stage games at once, up to t = (k + 1)/ε. Every point of the central path is suboptimal by at most (k + 1)/t.
+The fast solver maximises F by an active-set Newton method (:func:`_active_set_newton`): Newton steps on the
+equality-constrained problem over the current support of x (and λ, in the scaled variable dλ = λ·e), actions
+dropped by a ratio test when they reach 0 and added when their multiplier (Mq)_a − xᵀMq is positive, an Armijo
+search on F. F is smooth where λ > 0, so the iteration converges quadratically once the support is right:
+7–10 steps from the uniform x on random games, 2–4 from a nearby warm start. Games it does not settle (nature's
+constraint slack at the optimum, λ* = 0: the LP regime, degenerate ties) fall back to the earlier method: the
+central path of max t·F + Σ log x_k + log λ (damped Newton in scaled variables, up to t = (k + 1)/ε), nature's
+own central path where the agent's q̂ does not close the gap, and the LP by HiGHS where the constraint is slack.
 
 Certificate. For the returned x the closed-form inner problem gives the *primal bound* v_lo = min_{q ∈ U} xᵀMq (the
 value x guarantees) and its minimiser q; the *dual bound* v_hi = max_k (Mq)_k is what the best pure action earns
@@ -122,6 +127,7 @@ def solve_stage(
     *,
     solver: str = "fast",
     tol: float = STAGE_TOL,
+    warm_x: ArrayLike | None = None,
 ) -> StageResult:
     """max_{x ∈ Δ} min_{q ∈ U(ν, ρ)} xᵀ M q for a batch of stage games (Eq. 13's inner max-min at one state).
 
@@ -134,9 +140,12 @@ def solve_stage(
     radius : float or array broadcastable to (...,)
         ρ ≥ 0 of the family's set.
     family : "entropy" or "kl".
-    solver : "fast" (batched central-path Newton, see the module docstring) or "cvxpy" (the definition).
+    solver : "fast" (active-set Newton on F, see the module docstring) or "cvxpy" (the definition).
     tol : float
         Target gap relative to the range of M (fast solver).
+    warm_x : array broadcastable to (..., k), optional
+        A starting x per game (e.g. the previous sweep's maximiser), rows ≥ 0 with a positive sum (normalised
+        here). Only the iteration count depends on it; the answer is certified either way.
 
     Returns
     -------
@@ -150,9 +159,9 @@ def solve_stage(
     if not (np.isfinite(tol) and tol > 0):
         raise ValueError(f"tol must be positive, got {tol!r}")
     M2, nu2, r2, lead = _prepare_stage(M, nominal_q, radius)
-    # validates nominal_q rows and radius (shape-compatible call on the first column)
-    worst_case(M2[:, 0, :], nu2, r2, family)
+    _prepare(M2[:, 0, :], nu2, r2)  # validates nominal_q rows and radius as worst_case does
     B, k, n = M2.shape
+    x0 = np.full((B, k), 1.0 / k) if warm_x is None else _prepare_warm(warm_x, lead, k)
     m, r = _base_and_radius(nu2, r2, family)
 
     lo = M2.min(axis=(1, 2))
@@ -162,73 +171,267 @@ def solve_stage(
 
     x = np.full((B, k), 1.0 / k)
     iters = 0
-    path = (k > 1) & (rng > 0)
-    zero = r <= 0.0  # q is pinned at m: best pure replies to m
-    if np.any(zero):
-        pay = np.einsum("bkn,bn->bk", Ms[zero], m[zero])
+    # U = {m} where r = 0 or m is a point mass: q is pinned at m, and the agent mixes its best pure replies
+    pinned = (r <= 0.0) | (np.count_nonzero(m > 0, axis=1) == 1)
+    if np.any(pinned):
+        pay = np.einsum("bkn,bn->bk", Ms[pinned], m[pinned])
         best = pay >= pay.max(axis=1, keepdims=True) - 1e-15
-        x[zero] = best / best.sum(axis=1, keepdims=True)
-    # nature's response to x in closed form: the primal bound
+        x[pinned] = best / best.sum(axis=1, keepdims=True)
+    run = (k > 1) & (rng > 0) & ~pinned
+    if np.any(run):
+        newton = _active_set_newton(Ms[run], m[run], r[run], x0[run], tol)
+        x[run] = newton.x
+        iters = newton.iterations
+    # nature's response to x in closed form: the primal bound; its best reply the dual bound
     inner = worst_case(np.einsum("bkn,bk->bn", M2, x), nu2, r2, family)
     q_cert = inner.p.copy()
-    q_cert[zero] = m[zero]
-    run = path & ~zero
-    if np.any(run):
-        x_run, q_run, iters = _central_path(Ms[run], m[run], r[run], tol)
-        x[run] = x_run
-        inner = worst_case(np.einsum("bkn,bk->bn", M2, x), nu2, r2, family)
-        # Candidates for the certifying q̂, each feasible: nature's closed-form response to x (exactly in the
-        # set; tight where that response is unique), and the agent's path's Gibbs tilt where it is in the set.
-        q_cert = inner.p.copy()
-        upper = np.max(np.einsum("bkn,bn->bk", M2, q_cert), axis=1)
-        q_path = q_cert.copy()
-        q_path[run] = q_run
-        feasible = run & (kl_divergence(q_path, m) <= r)
-        upper_path = np.max(np.einsum("bkn,bn->bk", M2, q_path), axis=1)
-        better = feasible & (upper_path < upper)
-        q_cert[better] = q_path[better]
-        # Where neither closes the gap (the response is not unique and the tilt is inaccurate as λ → 0),
-        # follow nature's own central path.
-        upper = np.max(np.einsum("bkn,bn->bk", M2, q_cert), axis=1)
-        miss = run & ((upper - inner.value) > 0.5 * tol * rng)
-        if np.any(miss):
-            q_miss, iters_q = _nature_path(Ms[miss], m[miss], r[miss], tol, q_cert[miss])
-            # keep the candidate with the lower bound (the path's q is feasible, but need not be better)
-            upper_miss = np.max(np.einsum("bkn,bn->bk", M2[miss], q_miss), axis=1)
-            take = np.flatnonzero(miss)[upper_miss < upper[miss]]
-            q_cert[take] = q_miss[upper_miss < upper[miss]]
-            iters += iters_q
-            # Games whose KL constraint is slack at the optimum are LPs (ties in M make them degenerate), on
-            # which both paths' Newton systems lose their accuracy before the gap reaches tol. If a vertex
-            # q_lp of min_{q ∈ Δ(supp m)} max_k (Mq)_k (HiGHS) lies in the set, the stage game *is* that LP
-            # (U ⊆ Δ(supp m)): q_lp is nature's optimum and the LP's dual solution x_lp an optimal x.
-            upper = np.max(np.einsum("bkn,bn->bk", M2, q_cert), axis=1)
-            lp_rows, lp_x = [], []
-            for b in np.flatnonzero(miss & ((upper - inner.value) > tol * rng)):
-                lp = _lp_nature(Ms[b], m[b] > 0)
-                if lp is None or kl_divergence(lp[0], m[b]) > r[b]:
-                    continue
-                if np.max(M2[b] @ lp[0]) < upper[b]:
-                    q_cert[b] = lp[0]
-                lp_rows.append(b)
-                lp_x.append(lp[1])
-            if lp_rows:
-                rows, x_lp = np.array(lp_rows), np.array(lp_x)
-                cand = worst_case(np.einsum("bkn,bk->bn", M2[rows], x_lp), nu2[rows], r2[rows], family)
-                take = cand.value > inner.value[rows]
-                if np.any(take):
-                    x[rows[take]] = x_lp[take]
-                    inner = worst_case(np.einsum("bkn,bk->bn", M2, x), nu2, r2, family)
-    # the dual bound: the best pure reply to a feasible q (the central path's, or the response itself)
+    q_cert[pinned] = m[pinned]
     upper = np.max(np.einsum("bkn,bn->bk", M2, q_cert), axis=1)
+    value = inner.value
+    q = inner.p
+    miss = run & ((upper - value) > tol * rng)
+    if np.any(miss):
+        # rows Newton did not certify (the KL constraint slack at the optimum, ties, ill-conditioning): the
+        # central paths and the LP, and per row whichever candidate certifies the smaller gap
+        idx = np.flatnonzero(miss)
+        fb = _solve_by_paths(M2[idx], nu2[idx], r2[idx], family, Ms[idx], m[idx], r[idx], rng[idx], tol)
+        iters += fb.iterations
+        take = (fb.dual_bound - fb.value) < (upper[idx] - value[idx])
+        rows = idx[take]
+        x[rows], value[rows], q[rows] = fb.x[take], fb.value[take], fb.q[take]
+        q_cert[rows], upper[rows] = fb.dual_q[take], fb.dual_bound[take]
     return StageResult(
-        value=inner.value.reshape(lead),
+        value=value.reshape(lead),
         x=x.reshape(*lead, k),
-        q=inner.p.reshape(*lead, n),
+        q=q.reshape(*lead, n),
         dual_bound=upper.reshape(lead),
         dual_q=q_cert.reshape(*lead, n),
-        iterations=iters,
+        iterations=int(iters),
     )
+
+
+def _prepare_warm(warm_x: ArrayLike, lead: tuple[int, ...], k: int) -> NDArray[np.float64]:
+    """The warm start broadcast to (B, k) and normalised; ValueError where it is not a valid start."""
+    w = np.asarray(warm_x, dtype=np.float64)
+    try:
+        w2 = np.broadcast_to(w, (*lead, k)).reshape(-1, k)
+    except ValueError as err:
+        raise ValueError(f"warm_x must broadcast to {(*lead, k)}; got {w.shape}") from err
+    if not np.all(np.isfinite(w2)) or np.any(w2 < 0) or np.any(w2.sum(axis=1) <= 0):
+        raise ValueError("warm_x rows must be finite, ≥ 0 and have a positive sum")
+    return np.asarray(w2 / w2.sum(axis=1, keepdims=True), dtype=np.float64)
+
+
+def _gibbs(
+    Ms: NDArray[np.float64], logm: NDArray[np.float64], r: NDArray[np.float64], x: NDArray[np.float64],
+    lam: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The Gibbs tilt q ∝ m e^{−c/λ} at c = Msᵀx and F(x, λ) = −λ log E_m e^{−c/λ} − λ r (log-sum-exp; ``logm``
+    is −inf off the support). Shapes (B, k, n), (B, n), (B,), (B, k), (B,) → q (B, n), F (B,)."""
+    c = np.einsum("bkn,bk->bn", Ms, x)
+    with np.errstate(under="ignore", invalid="ignore"):
+        a = logm - c / lam[:, None]
+        amax = np.max(a, axis=1)
+        e = np.exp(a - amax[:, None])
+        s = e.sum(axis=1)
+        q = e / s[:, None]
+        F = -lam * (amax + np.log(s) + r)
+    return q, F
+
+
+@dataclass(frozen=True)
+class _NewtonResult:
+    x: NDArray[np.float64]
+    lam: NDArray[np.float64]
+    converged: NDArray[np.bool_]
+    iterations: int
+
+
+def _active_set_newton(
+    Ms: NDArray[np.float64],
+    m: NDArray[np.float64],
+    r: NDArray[np.float64],
+    x0: NDArray[np.float64],
+    tol: float,
+    max_iter: int = 50,
+) -> _NewtonResult:
+    r"""max F(x, λ) over x ∈ Δ, λ > 0 by an active-set Newton method, for scaled payoffs Ms ∈ [0, 1] (B, k, n),
+    base m (B, n) with at least two support points and radius r > 0 (B,).
+
+    Scaled step dλ = λ·e (so the λ row of the Jacobian is −c and the system stays conditioned as λ → 0). With
+    C = Cov_q(M) (k × k, rows of M as random variables under the tilt q), the Hessian in (x, e) is
+
+    .. math::   \nabla^2 F = -\frac{1}{\lambda} \begin{pmatrix} C & -Cx \\ -x^\top C & x^\top C x \end{pmatrix},
+                \qquad \nabla F = \big(Mq,\; \lambda\,\partial_\lambda F = F - x^\top M q\big)
+
+    (F is positively homogeneous in (x, λ), so (x, 1) spans the Hessian's null space; Σ dx = 0 excludes it).
+    Each step solves the equality-constrained Newton system on the free set (x_a > 0, plus the action with the
+    largest multiplier violation (Mq)_a − xᵀMq > tol/10 at x_a = 0), then a ratio test (the blocking x_a is set to
+    0 and leaves the free set) and an Armijo backtrack on F; λ moves as λ e^{s·e} (> 0; the Newton step to first
+    order). A row stops when a full step of size ≤ √(tol/100) was taken with no action to add (the next error is
+    of order its square), when its line search stalls, or when λ < 1e-12 (the constraint is slack at the optimum:
+    the LP regime, left to the caller's fallback). The caller certifies x with the closed-form inner problem.
+    """
+    B, k, n = Ms.shape
+    supp = m > 0
+    with np.errstate(divide="ignore"):
+        logm = np.where(supp, np.log(m), -np.inf)
+    x = x0.copy()
+    # λ: nature's multiplier for x0 in closed form (scaled units); where that is 0 or ∞ (constant costs, a
+    # reachable argmin), the small-β expansion KL ≈ Var_m(c)/(2λ²) = r; kept in a sane range
+    c0 = np.einsum("bkn,bk->bn", Ms, x)
+    lam = worst_case(c0, m, r, "kl").multiplier
+    mean = np.sum(m * c0, axis=1)
+    var = np.sum(m * (c0 - mean[:, None]) ** 2, axis=1)
+    guess = np.clip(np.sqrt(var / (2.0 * r)), 1e-3, 1e3)
+    lam = np.clip(np.where(np.isfinite(lam) & (lam > 0), lam, guess), 1e-6, 1e6)
+    q, F = _gibbs(Ms, logm, r, x, lam)
+    done = np.zeros(B, dtype=bool)
+    converged = np.zeros(B, dtype=bool)
+    step_tol = np.sqrt(0.01 * tol)
+    total = 0
+    for _it in range(max_iter):
+        act = np.flatnonzero(~done)
+        if act.size == 0:
+            break
+        total += 1
+        A = act.size
+        Ma, xa, la, qa, Fa, ra, lma = Ms[act], x[act], lam[act], q[act], F[act], r[act], logm[act]
+        Mq = np.einsum("bkn,bn->bk", Ma, qa)
+        nu = np.sum(xa * Mq, axis=1)  # the multiplier of Σx = 1 (equal to (Mq)_a on the support at optimum)
+        gl = Fa - nu  # λ ∂F/∂λ = λ (KL(q ‖ m) − r), without the cancellation of KL − r
+        free = xa > 0
+        viol = np.where(free, -np.inf, Mq - nu[:, None])
+        j = np.argmax(viol, axis=1)
+        enter = viol[np.arange(A), j] > 0.1 * tol
+        free[np.flatnonzero(enter), j[enter]] = True
+        fm = free.astype(np.float64)
+        # C = Cov_q(M) restricted to the free actions
+        C = (Ma * qa[:, None, :]) @ Ma.transpose(0, 2, 1) - Mq[:, :, None] * Mq[:, None, :]
+        C *= fm[:, :, None] * fm[:, None, :]
+        Cx = np.einsum("bkj,bj->bk", C, xa)
+        # λ·(−∇²F) with the constraint Σ_free dx = 0; fixed actions get identity rows (dx_a = 0)
+        K = np.zeros((A, k + 2, k + 2))
+        K[:, :k, :k] = C
+        K[:, :k, k] = -Cx
+        K[:, k, :k] = -Cx
+        K[:, k, k] = np.sum(Cx * xa, axis=1)
+        diag = np.einsum("bii->bi", K)
+        diag[:, : k + 1] += (1e-13 * np.max(diag[:, : k + 1], axis=1) + 1e-300)[:, None]
+        diag[:, :k] += 1.0 - fm
+        K[:, :k, k + 1] = fm
+        K[:, k + 1, :k] = fm
+        rhs = np.zeros((A, k + 2))
+        rhs[:, :k] = fm * (la[:, None] * Mq)
+        rhs[:, k] = la * gl
+        sol = _solve_rows(K, rhs)
+        d = fm * sol[:, :k]
+        e = sol[:, k]
+        slope = np.sum(d * Mq, axis=1) + e * gl  # gᵀ(step) ≥ 0: the ascent rate
+        # Where the system is too ill-conditioned for an ascent direction (nature's tilt on ≤ k points, λ → 0),
+        # the projected gradient instead (scaled variables, Σ_free dx = 0)
+        bad = ~(np.isfinite(slope) & (slope > 0) & np.all(np.isfinite(sol), axis=1))
+        if np.any(bad):
+            gx = fm[bad] * Mq[bad]
+            gx -= fm[bad] * (gx.sum(axis=1) / fm[bad].sum(axis=1))[:, None]
+            d[bad], e[bad] = gx, gl[bad]
+            slope[bad] = np.sum(d[bad] * Mq[bad], axis=1) + e[bad] * gl[bad]
+        # a full step changes λ by at most e^3: scale the whole direction (it stays an ascent direction)
+        cap = np.minimum(1.0, 3.0 / np.maximum(np.abs(e), 1e-300))
+        d *= cap[:, None]
+        e = e * cap
+        slope = slope * cap
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.where((d < 0) & (xa > 0), xa / -d, np.inf)
+        smax = np.min(ratio, axis=1)
+        blocking = np.argmin(ratio, axis=1)
+        s = np.minimum(1.0, smax)
+        accepted = np.zeros(A, dtype=bool)
+        for _ls in range(40):
+            todo = np.flatnonzero(~accepted)
+            if todo.size == 0:
+                break
+            st = s[todo]
+            xn = xa[todo] + st[:, None] * d[todo]
+            hit = np.flatnonzero(st >= smax[todo])
+            xn[hit, blocking[todo][hit]] = 0.0
+            xn = np.clip(xn, 0.0, None)  # an entering action with dx < 0 stays at 0
+            xn /= xn.sum(axis=1, keepdims=True)
+            ln = la[todo] * np.exp(st * e[todo])
+            qn, Fn = _gibbs(Ma[todo], lma[todo], ra[todo], xn, ln)
+            # Armijo, up to the rounding of F (near the optimum the increase is below it)
+            good = Fn >= Fa[todo] + 1e-4 * st * slope[todo] - 1e-15 * (1.0 + np.abs(Fa[todo]))
+            g = todo[good]
+            rows = act[g]
+            x[rows], lam[rows], q[rows], F[rows] = xn[good], ln[good], qn[good], Fn[good]
+            accepted[g] = True
+            s[todo[~good]] *= 0.5
+        small = (s >= 1.0) & (np.max(np.abs(d), axis=1) <= step_tol) & (np.abs(e) <= step_tol) & ~enter
+        fin = small & accepted
+        converged[act[fin]] = True
+        done[act[fin | ~accepted]] = True
+        done[act[lam[act] < 1e-12]] = True
+    return _NewtonResult(x=x / x.sum(axis=1, keepdims=True), lam=lam, converged=converged, iterations=total)
+
+
+def _solve_by_paths(
+    M2: NDArray[np.float64],
+    nu2: NDArray[np.float64],
+    r2: NDArray[np.float64],
+    family: str,
+    Ms: NDArray[np.float64],
+    m: NDArray[np.float64],
+    r: NDArray[np.float64],
+    rng: NDArray[np.float64],
+    tol: float,
+) -> StageResult:
+    """The fallback for rows (B, k, n) with r > 0 and a non-constant M: the agent's central path
+    (:func:`_central_path`), nature's where the agent's q̂ does not close the gap (:func:`_nature_path`), and
+    HiGHS where the KL constraint is slack at the optimum (:func:`_lp_nature`). Flat (B,) shapes."""
+    x, q_run, iters = _central_path(Ms, m, r, tol)
+    inner = worst_case(np.einsum("bkn,bk->bn", M2, x), nu2, r2, family)
+    # Candidates for the certifying q̂, each feasible: nature's closed-form response to x (exactly in the
+    # set; tight where that response is unique), and the agent's path's Gibbs tilt where it is in the set.
+    q_cert = inner.p.copy()
+    upper = np.max(np.einsum("bkn,bn->bk", M2, q_cert), axis=1)
+    feasible = kl_divergence(q_run, m) <= r
+    upper_path = np.max(np.einsum("bkn,bn->bk", M2, q_run), axis=1)
+    better = feasible & (upper_path < upper)
+    q_cert[better] = q_run[better]
+    # Where neither closes the gap (the response is not unique and the tilt is inaccurate as λ → 0),
+    # follow nature's own central path.
+    upper = np.max(np.einsum("bkn,bn->bk", M2, q_cert), axis=1)
+    miss = (upper - inner.value) > 0.5 * tol * rng
+    if np.any(miss):
+        q_miss, iters_q = _nature_path(Ms[miss], m[miss], r[miss], tol, q_cert[miss])
+        # keep the candidate with the lower bound (the path's q is feasible, but need not be better)
+        upper_miss = np.max(np.einsum("bkn,bn->bk", M2[miss], q_miss), axis=1)
+        take = np.flatnonzero(miss)[upper_miss < upper[miss]]
+        q_cert[take] = q_miss[upper_miss < upper[miss]]
+        iters += iters_q
+        # Games whose KL constraint is slack at the optimum are LPs (ties in M make them degenerate), on
+        # which both paths' Newton systems lose their accuracy before the gap reaches tol. If a vertex
+        # q_lp of min_{q ∈ Δ(supp m)} max_k (Mq)_k (HiGHS) lies in the set, the stage game *is* that LP
+        # (U ⊆ Δ(supp m)): q_lp is nature's optimum and the LP's dual solution x_lp an optimal x.
+        upper = np.max(np.einsum("bkn,bn->bk", M2, q_cert), axis=1)
+        lp_rows, lp_x = [], []
+        for b in np.flatnonzero(miss & ((upper - inner.value) > tol * rng)):
+            lp = _lp_nature(Ms[b], m[b] > 0)
+            if lp is None or kl_divergence(lp[0], m[b]) > r[b]:
+                continue
+            if np.max(M2[b] @ lp[0]) < upper[b]:
+                q_cert[b] = lp[0]
+            lp_rows.append(b)
+            lp_x.append(lp[1])
+        if lp_rows:
+            rows, x_lp = np.array(lp_rows), np.array(lp_x)
+            cand = worst_case(np.einsum("bkn,bk->bn", M2[rows], x_lp), nu2[rows], r2[rows], family)
+            take = cand.value > inner.value[rows]
+            if np.any(take):
+                x[rows[take]] = x_lp[take]
+                inner = worst_case(np.einsum("bkn,bk->bn", M2, x), nu2, r2, family)
+    upper = np.max(np.einsum("bkn,bn->bk", M2, q_cert), axis=1)
+    return StageResult(value=inner.value, x=x, q=inner.p, dual_bound=upper, dual_q=q_cert, iterations=iters)
 
 
 def _lp_nature(

@@ -9,10 +9,12 @@ Instances: costs / payoffs standard normal, nominal rows Dirichlet(1), radii log
 a fixed seed. The fast solvers are timed on the whole batch (best of ``--repeat`` runs) and divided by its
 size; cvxpy on the batch's first instances, after one untimed warm-up solve.
 
-Usage: ``python -m benchmarks.bench_inner [--quick] [--json PATH] [--repeat R] [--clock wall|cpu]``.
+Usage: ``python -m benchmarks.bench_inner [--quick] [--only worst_case|stage] [--json PATH] [--repeat R]
+[--clock wall|cpu]``.
 ``--quick`` shrinks the batches tenfold and the cvxpy samples to 5 (a smoke run; its ratios understate the
 batched speed-up). ``--clock cpu`` times this process's CPU time instead of wall time: on cores shared with
-other jobs, wall time inflates both sides, and not by the same factor.
+other jobs, wall time inflates both sides, and not by the same factor. ``--only`` runs one of the two parts
+(the instances are the same as in a full run).
 """
 
 from __future__ import annotations
@@ -44,15 +46,20 @@ def _instances(
     return costs, nominal, radius
 
 
-def run(quick: bool = False, repeat: int = 3, seed: int = 0, clock: str = "wall") -> list[Comparison]:
-    """Measure every comparison and return them (see the module docstring for what is measured)."""
+def run(
+    quick: bool = False, repeat: int = 3, seed: int = 0, clock: str = "wall", only: str | None = None
+) -> list[Comparison]:
+    """Measure every comparison (or those of ``only``: "worst_case" or "stage") and return them (see the
+    module docstring for what is measured)."""
+    if only not in (None, "worst_case", "stage"):
+        raise ValueError(f"unknown part {only!r}: expected 'worst_case' or 'stage'")
     rng = np.random.default_rng(seed)
     rows_wc, n_wc, cvx_wc = (10_000, 25, 5) if quick else (100_000, 25, 20)
     rows_st, k_st, n_st, cvx_st = (100, 5, 25, 5) if quick else (1_000, 5, 25, 10)
     out: list[Comparison] = []
 
     c, nu, r = _instances(rng, rows_wc, (), n_wc)
-    for family in FAMILIES:
+    for family in FAMILIES if only != "stage" else ():
 
         def fast_wc(f: str = family) -> None:
             worst_case(c, nu, r, f)
@@ -66,7 +73,7 @@ def run(quick: bool = False, repeat: int = 3, seed: int = 0, clock: str = "wall"
         out.append(Comparison(what, fast, ref, WORST_CASE_TARGET))
 
     M, nu, r = _instances(rng, rows_st, (k_st,), n_st)
-    for family in FAMILIES:
+    for family in FAMILIES if only != "worst_case" else ():
 
         def fast_stage(f: str = family) -> None:
             solve_stage(M, nu, r, f)
@@ -88,6 +95,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--json", metavar="PATH", help="also write the results to this JSON file")
     parser.add_argument("--repeat", type=int, default=3, help="best of R timed runs of each fast batch")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--only", choices=("worst_case", "stage"), help="run one part only")
     parser.add_argument(
         "--clock", choices=("wall", "cpu"), default="wall",
         help="wall-clock time, or this process's CPU time (robust to other jobs on shared cores)",
@@ -95,7 +103,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # CLARABEL's "solution may be inaccurate"
-        rows = run(quick=args.quick, repeat=args.repeat, seed=args.seed, clock=args.clock)
+        rows = run(quick=args.quick, repeat=args.repeat, seed=args.seed, clock=args.clock, only=args.only)
     print(f"clock: {args.clock}")
     print(markdown_table(rows))
     if args.json:

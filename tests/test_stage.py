@@ -19,8 +19,8 @@ from scipy.optimize import brentq, linprog
 from strategies import stochastic_kernels
 
 from are_ref.entropy import shannon_entropy
-from are_ref.stage import STAGE_TOL, StageResult, solve_stage, solve_stage_cvxpy
-from are_ref.worst_case import in_set, worst_case
+from are_ref.stage import STAGE_TOL, StageResult, _active_set_newton, solve_stage, solve_stage_cvxpy
+from are_ref.worst_case import _base_and_radius, in_set, worst_case
 
 FAMILIES = ("entropy", "kl")
 PROPERTY = settings(derandomize=True, deadline=None, max_examples=40)
@@ -211,6 +211,64 @@ def test_affine_invariance(family: str, batch: Batch, a: float, b: float) -> Non
     assert np.all(np.abs(moved.value - (a * base.value + b)) <= tol)
 
 
+@pytest.mark.parametrize("family", FAMILIES)
+@given(batch=stage_batches(max_rows=32, with_zero=True), mix=st.floats(0.0, 1.0), seed=st.integers(0, 2**16))
+@settings(derandomize=True, deadline=None, max_examples=25)
+def test_warm_start_gives_the_cold_answer(family: str, batch: Batch, mix: float, seed: int) -> None:
+    """Property: started from any x (a mix of the cold solution and a random point of the simplex, some of its
+    entries 0), the solver returns the cold value to 2·STAGE_TOL·range(M), with its own certified gap."""
+    M, nu, r = batch
+    cold = solve_stage(M, nu, r, family)
+    rng = np.random.default_rng(seed)
+    other = rng.dirichlet(np.ones(M.shape[1]), size=M.shape[0])
+    other[rng.random(other.shape) < 0.3] = 0.0
+    start = mix * cold.x + (1 - mix) * other
+    start[start.sum(axis=1) <= 0] = 1.0
+    warm = solve_stage(M, nu, r, family, warm_x=start)
+    scale = payoff_range(M)
+    assert np.all(warm.gap <= STAGE_TOL * scale)
+    assert np.all(np.abs(warm.value - cold.value) <= 2 * STAGE_TOL * scale)
+    assert np.all(in_set(warm.dual_q, nu, r, family))
+
+
+@pytest.mark.parametrize("family", FAMILIES)
+def test_warm_start_near_the_optimum_takes_few_steps(family: str) -> None:
+    """From the optimum of slightly different payoffs (a sweep's previous x) Newton needs at most 5 steps, and
+    from the uniform x at most 15, on random games whose KL constraint binds (the fast path's regime)."""
+    rng = np.random.default_rng(5)
+    M = rng.normal(size=(200, 5, 25))
+    nu = rng.dirichlet(np.ones(25), size=200)
+    r = np.exp(rng.uniform(np.log(0.01), 0.0, size=200))
+    cold = solve_stage(M, nu, r, family)
+    assert cold.iterations <= 15
+    warm = solve_stage(M + 1e-4 * rng.normal(size=M.shape), nu, r, family, warm_x=cold.x)
+    assert warm.iterations <= 5
+    assert np.all(warm.gap <= STAGE_TOL * payoff_range(M))
+
+
+@pytest.mark.parametrize("family", FAMILIES)
+def test_newton_certifies_games_with_a_binding_constraint(family: str) -> None:
+    """The active-set Newton method alone (no fallback) on random games with radii in [0.01, 1]: every row it
+    reports converged is certified to STAGE_TOL by the closed form, and the rows it leaves to the fallback are
+    the near-LP regime (nature's multiplier λ < 1e-6 of the payoff range, its constraint almost slack), a few
+    percent of them."""
+    rng = np.random.default_rng(8)
+    B, k, n = 300, 4, 12
+    M = rng.normal(size=(B, k, n))
+    nu = rng.dirichlet(np.ones(n), size=B)
+    r = np.exp(rng.uniform(np.log(0.01), 0.0, size=B))
+    m, rad = _base_and_radius(nu, r, family)
+    lo = M.min(axis=(1, 2))
+    Ms = (M - lo[:, None, None]) / payoff_range(M)[:, None, None]
+    res = _active_set_newton(Ms, m, rad, np.full((B, k), 1.0 / k), STAGE_TOL)
+    assert np.mean(res.converged) >= 0.95
+    assert np.all(res.converged | (res.lam < 1e-6))
+    ok = res.converged
+    inner = worst_case(np.einsum("bkn,bk->bn", M[ok], res.x[ok]), nu[ok], r[ok], family)
+    upper = np.max(np.einsum("bkn,bn->bk", M[ok], inner.p), axis=1)
+    assert np.all(upper - inner.value <= STAGE_TOL * payoff_range(M[ok]))
+
+
 # ------------------------------------------------------------------------------------------------------------
 # Reduces-to facts
 # ------------------------------------------------------------------------------------------------------------
@@ -349,6 +407,18 @@ def test_constant_payoffs(family: str) -> None:
 
 
 @pytest.mark.parametrize("family", FAMILIES)
+def test_point_mass_nominal_pins_nature(family: str) -> None:
+    """kl with ν a point mass: the ball {q : KL(q ‖ ν) ≤ ρ} is {ν} at every radius, so the agent mixes its best
+    replies to ν (here actions 0 and 2 tie)."""
+    M = np.array([[1.0, 3.0, -1.0], [0.0, 5.0, 2.0], [1.0, -4.0, 0.5]])
+    nu = np.array([1.0, 0.0, 0.0])
+    res = solve_stage(M, nu, 0.7, "kl")
+    np.testing.assert_allclose(res.x, [0.5, 0.0, 0.5], rtol=0, atol=1e-15)
+    assert float(res.value) == 1.0 and res.gap == 0.0
+    np.testing.assert_array_equal(res.q, nu)
+
+
+@pytest.mark.parametrize("family", FAMILIES)
 def test_single_column(family: str) -> None:
     """n = 1: q = (1,); the agent picks the best row."""
     res = solve_stage(np.array([[0.5], [2.0], [-1.0]]), np.array([1.0]), 0.3, family)
@@ -459,6 +529,20 @@ GOOD_NU = np.array([0.2, 0.3, 0.5])
 def test_bad_inputs(fn, M, nominal, radius, family, message) -> None:  # type: ignore[no-untyped-def]
     with pytest.raises(ValueError, match=message):
         fn(M, nominal, radius, family)
+
+
+@pytest.mark.parametrize(
+    ("warm", "message"),
+    [
+        (np.array([0.5, 0.2, 0.3]), "warm_x must broadcast"),
+        (np.array([0.5, -0.5]), "warm_x rows must be finite"),
+        (np.array([0.0, 0.0]), "positive sum"),
+        (np.array([np.nan, 1.0]), "warm_x rows must be finite"),
+    ],
+)
+def test_bad_warm_start(warm: np.ndarray, message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        solve_stage(GOOD_M, GOOD_NU, 0.1, "kl", warm_x=warm)
 
 
 def test_unknown_solver() -> None:
