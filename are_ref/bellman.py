@@ -27,7 +27,8 @@ Nominal (both sources off; :func:`nominal_operator`):
 .. math::   (TV)(s) = \max_{x \in \Delta} \min_{q \in U(\nu(s), \rho_{\text{int}})} x^\top
 \underline{Q}(s)\, q,
 
-the environment rows by :func:`~are_ref.worst_case.worst_case`, the max-min by
+the environment rows by :func:`~are_ref.worst_case.worst_case` (large sweeps, where every row shares the cost
+V: by the Chebyshev moments of :func:`~are_ref.shared_cost.shared_cost_worst_case`), the max-min by
 :func:`~are_ref.stage.solve_stage` (then polished, see :func:`stage_max_min`). A γ-contraction (monotone and
 T(V + c) = TV + γc), with mixed x.
 
@@ -98,13 +99,15 @@ from __future__ import annotations
 import itertools
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from are_ref.entropy import shannon_entropy
+from are_ref.entropy import kl_divergence, shannon_entropy
+from are_ref.shared_cost import SharedCostResult, shared_cost_worst_case
 from are_ref.spec import UncertaintySpec
-from are_ref.stage import solve_stage
+from are_ref.stage import _fast_stage, _polish_corner, solve_stage
 from are_ref.worst_case import in_set, worst_case
 
 __all__ = [
@@ -125,7 +128,7 @@ Array = NDArray[np.float64]
 Index = NDArray[np.intp]
 Mask = NDArray[np.bool_]
 
-#: Above this many entries (rows × next states) the environment worst case uses the shared-cost solver.
+#: Above this many entries (rows × next states) the environment worst case uses the shared-cost (moment) solver.
 FAST_ENV_MIN_ENTRIES = 200_000
 _PROB_ATOL = 1e-9
 
@@ -152,9 +155,10 @@ class BellmanResult:
         Nature's distribution of the others' joint action (the marginal of ``w``); ν when interaction is off.
     w : (S, k, n) float64
         The perturbed joint play; x ⊗ q, or nature's joint distribution when ``perturb_own``.
-    p_bar : (S, k, n, S) float64
-        Nature's transition rows (the input kernel itself, not a copy, when the environment is off; the pooled
-        solution for ``pooled``).
+    kernel : (S, k, n, S) float64 or EnvironmentResult
+        Nature's transition rows as given to the record: an array (the input kernel itself, not a copy, when the
+        environment is off; the pooled solution for ``pooled``) or the environment's result, whose rows are
+        formed only when ``p_bar`` is read.
     q_values : (S, k, n) float64
         R + γ P̄·V per joint action at nature's solution (so ``values`` = Σ w·q_values, up to the pooled
         multiplier term λ(Σ w d − ρ_env), which vanishes at the optimum).
@@ -173,11 +177,16 @@ class BellmanResult:
     x: Array
     q: Array
     w: Array
-    p_bar: Array
+    kernel: Array | EnvironmentResult
     q_values: Array
     multiplier: Array
     env_multiplier: Array
     exact: bool
+
+    @cached_property
+    def p_bar(self) -> Array:
+        """(S, k, n, S) float64: nature's transition rows (formed on first access when the record holds them lazily)."""
+        return self.kernel if isinstance(self.kernel, np.ndarray) else self.kernel.p_bar
 
     @property
     def gap(self) -> Array:
@@ -196,18 +205,29 @@ class EnvironmentResult:
     q_robust : (S, k, n) float64
         Q̲ = R + γ min_{p ∈ U(P_ab, ρ_env)} p·V (equal to ``q_nominal`` when the source is off).
     q_robust_lower : (S, k, n) float64
-        A certified lower bound on Q̲ (from the dual bound); ``q_robust`` is attained by ``p_bar``.
-    p_bar : (S, k, n, S) float64
-        The minimising rows (P when off).
+        A certified lower bound on Q̲ (from the dual bound); ``q_robust`` is attained by ``p_bar`` (for rows solved
+        from the moments, within ``shared.error``: at most :data:`~are_ref.shared_cost.ACCEPT_RTOL` · range(V)).
+    rows : (S, k, n, S) float64 or SharedCostResult
+        The minimising rows (P when off), or the shared-cost solver's result, from which ``p_bar`` forms them.
     multiplier : (S, k, n) float64
         The rows' multipliers λ (NaN when off).
+
+    ``p_bar`` (S, k, n, S) is computed on first access (exactly: p ∝ m e^{−β V}, elementwise) and cached; a sweep
+    that only needs Q̲ never forms it.
     """
 
     q_nominal: Array
     q_robust: Array
     q_robust_lower: Array
-    p_bar: Array
+    rows: Array | SharedCostResult
     multiplier: Array
+
+    @cached_property
+    def p_bar(self) -> Array:
+        """(S, k, n, S) float64: the minimising transition rows."""
+        if isinstance(self.rows, np.ndarray):
+            return self.rows
+        return self.rows.kernel().reshape(*self.q_nominal.shape, -1)
 
     @property
     def gap(self) -> float:
@@ -322,151 +342,6 @@ def _base_radius(nu: Array, rho: float | Array, family: str) -> tuple[Array, Arr
 # Environment: the worst case of each transition row against V
 
 
-def _shared_cost_worst_case(
-    c: Array, base: Array, radius: Array, warm_lam: Array | None = None
-) -> tuple[Array, Array, Array, Array, Array]:
-    """min_{KL(p ‖ m_r) ≤ r_r} c·p for many rows r that share one cost vector c (a KL ball around each row).
-
-    The Gibbs tilt p ∝ m e^{−βc} with KL(p ‖ m) = r, found by safeguarded Newton on log KL as a function of
-    log β; the moments Σ_j m_j e^{−β(c_j − c_min)} c_j^k (k = 0, 1, 2) are one matrix product with the shared
-    basis (1, c, c²), so a row costs one exponential per entry per iteration, and no per-row copy of the
-    (rows × n) arrays is made while every row is active. Warm-started from ``warm_lam`` (λ = 1/β of a previous
-    call). Rows that do not converge are handed to :func:`worst_case`.
-
-    Shapes: c (n,), base (B, n), radius (B,). Returns value (B,), dual (B,), p (B, n), λ (B,), done-by-core
-    mask (B,) — value is attained by p, dual is the Lagrange bound at λ (a certified lower bound).
-    """
-    B, n = base.shape
-    c_lo = float(np.min(c))
-    gscale = max(float(np.max(c)) - c_lo, 1e-300)
-    cs = (c - c_lo) / gscale  # global scaling to [0, 1]: the shared basis
-    basis = np.stack([np.ones(n), cs, cs * cs], axis=1)
-    # row minima and maxima of c over each row's support; rows with full support share the global ones
-    full = np.all(base > 0, axis=1)
-    cmin_s = np.zeros(B)
-    cmax_s = np.ones(B)
-    j_min = int(np.argmin(cs))
-    m_star = base[:, j_min] * 1.0
-    at_glob = np.flatnonzero(cs == 0.0)
-    if at_glob.size > 1:
-        m_star = base[:, at_glob].sum(axis=1)
-    part = np.flatnonzero(~full)
-    if part.size:
-        sub = base[part]
-        sp = sub > 0
-        cmin_s[part] = np.min(np.where(sp, cs, np.inf), axis=1)
-        cmax_s[part] = np.max(np.where(sp, cs, -np.inf), axis=1)
-        m_star[part] = np.sum(np.where(sp & (cs[None, :] == cmin_s[part, None]), sub, 0.0), axis=1)
-    cmin = c_lo + gscale * cmin_s
-    span_s = cmax_s - cmin_s
-    with np.errstate(divide="ignore"):
-        kl_max = -np.log(m_star)
-    const = span_s <= 0
-    corner = ~const & (radius >= kl_max)
-    zero = ~const & ~corner & (radius <= 0)
-    inner = ~const & ~corner & ~zero
-
-    value = np.empty(B)
-    dual = np.empty(B)
-    lam = np.zeros(B)
-    p = np.empty((B, n))
-    plain = const | zero
-    if np.any(plain):
-        p[plain] = base[plain]
-        value[plain] = base[plain] @ c
-        dual[plain] = value[plain]
-    lam[zero] = np.inf
-    if np.any(corner):
-        ci = np.flatnonzero(corner)
-        pc = np.where((base[ci] > 0) & (cs[None, :] == cmin_s[ci, None]), base[ci], 0.0)
-        p[ci] = pc / pc.sum(axis=1, keepdims=True)
-        value[ci] = cmin[ci]
-        dual[ci] = cmin[ci]
-    core = np.zeros(B, dtype=bool)
-    idx = np.flatnonzero(inner)
-    if idx.size:
-        Bi = idx.size
-        all_rows = Bi == B
-        mb = base if all_rows else base[idx]
-        r = radius[idx]
-        shift = cmin_s[idx]
-        shifted = bool(np.any(shift > 0))
-        m0 = mb @ basis
-        var_m = np.maximum(m0[:, 2] - m0[:, 1] ** 2, 1e-300)
-        # β in globally scaled cost units; start from the warm multiplier or the small-β expansion
-        beta = np.sqrt(2.0 * r / var_m)
-        if warm_lam is not None:
-            wl = warm_lam[idx] / gscale
-            good = np.isfinite(wl) & (wl > 0)
-            beta = np.where(good, 1.0 / np.where(good, wl, 1.0), beta)
-        lo = np.full(Bi, -np.inf)
-        hi = np.full(Bi, np.inf)
-        u = np.log(beta)
-        done = np.zeros(Bi, dtype=bool)
-        E = np.empty((Bi, n))
-
-        def tilt(rows: Index | None, b: Array) -> Array:
-            """m e^{−β(c − c_min)} for the given rows (all rows when None), into E."""
-            out = E if rows is None else np.empty((rows.size, n))
-            np.multiply((-b)[:, None], cs[None, :], out=out)  # (ufunc.outer with out= is far slower)
-            if shifted:
-                out += (b * (shift if rows is None else shift[rows]))[:, None]
-            with np.errstate(under="ignore"):
-                np.exp(out, out=out)
-            out *= mb if rows is None else mb[rows]
-            return out
-
-        for _ in range(60):
-            act = np.flatnonzero(~done)
-            if act.size == 0:
-                break
-            every = act.size == Bi
-            b = np.exp(u[act])
-            Ea = tilt(None if every else act, b)
-            mom = Ea @ basis
-            if not every:
-                E[act] = Ea
-            Z = mom[:, 0]
-            mean = mom[:, 1] / Z
-            var = np.maximum(mom[:, 2] / Z - mean * mean, 0.0)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                D = -b * (mean - shift[act]) - np.log(Z)
-                g = np.log(D) - np.log(r[act])
-            finite = np.isfinite(g)
-            below = finite & (g < 0)
-            lo[act] = np.where(below, np.maximum(lo[act], u[act]), lo[act])
-            hi[act] = np.where(finite & ~below, np.minimum(hi[act], u[act]), hi[act])
-            ok = finite & (np.abs(g) <= 1e-12)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                gp = b * b * var / D
-                un = u[act] - g / gp
-            bad = ~np.isfinite(un) | (un <= lo[act]) | (un >= hi[act])
-            fin_br = np.isfinite(lo[act]) & np.isfinite(hi[act])
-            mid = np.where(fin_br, 0.5 * (lo[act] + hi[act]),
-                           np.where(np.isfinite(lo[act]), u[act] + 2.0, u[act] - 2.0))
-            un = np.where(bad, mid, un)
-            u[act] = np.where(ok, u[act], un)
-            done[act] = ok
-        core_i = ~done
-        b = np.exp(u)
-        Zr = E.sum(axis=1)
-        pin = np.divide(E, Zr[:, None], out=E)
-        if all_rows:
-            p = pin
-        else:
-            p[idx] = pin
-        value[idx] = pin @ c
-        # dual at λ = 1/β (unscaled): c_min − λ (log E_m e^{−(c − c_min)/λ} + r)
-        dual[idx] = cmin[idx] - gscale / b * (np.log(Zr) + r)
-        lam[idx] = gscale / b
-        core[idx[core_i]] = True
-    if np.any(core):
-        wc = worst_case(c[None, :], base[core], radius[core], "kl")
-        value[core], dual[core], p[core], lam[core] = wc.value, wc.dual, wc.p, wc.multiplier
-    lam[const | corner] = 0.0
-    return value, dual, p, lam, core
-
-
 def environment_worst_case(
     rewards: ArrayLike,
     transitions: ArrayLike,
@@ -485,8 +360,12 @@ def environment_worst_case(
     rewards : (S, k, n); transitions : (S, k, n, S); gamma in [0, 1); V : (S,).
     spec : the family and ρ_env (``radius`` overrides ρ_env when given; None = off).
     warm_multiplier : (S, k, n) multipliers of a previous call (warm start of the shared-cost solver).
-    fast : use the shared-cost solver (default: when S·k·n·S ≥ :data:`FAST_ENV_MIN_ENTRIES`); otherwise
-        :func:`~are_ref.worst_case.worst_case` row by row, batched.
+    fast : use the shared-cost solver :func:`~are_ref.shared_cost.shared_cost_worst_case` (every row shares the
+        cost V: one matrix product of the kernel with a Chebyshev basis of V, then O(L) per row and Newton step;
+        rows it cannot certify go to ``worst_case``). Default: when S·k·n·S ≥ :data:`FAST_ENV_MIN_ENTRIES`;
+        otherwise :func:`~are_ref.worst_case.worst_case` row by row, batched.
+
+    The rows of the result (``p_bar``) are formed only when read.
     """
     _check_spec(spec)
     R = np.asarray(rewards, dtype=np.float64)
@@ -501,20 +380,29 @@ def environment_worst_case(
     S = P.shape[0]
     rows = P.reshape(-1, S)
     use_fast = fast if fast is not None else rows.size >= FAST_ENV_MIN_ENTRIES
-    if use_fast:
-        m, r = _base_radius(rows, rho_f, spec.family)
-        warm = None if warm_multiplier is None else np.asarray(warm_multiplier, dtype=np.float64).reshape(-1)
-        value, dual, p, lam, _ = _shared_cost_worst_case(Vv, m, r, warm)
-    else:
-        wc = worst_case(Vv, rows, rho_f, spec.family)
-        value, dual, p, lam = wc.value, wc.dual, wc.p, wc.multiplier
     shape = R.shape
+    if use_fast:
+        if spec.family == "kl":
+            base, r = rows, np.full(rows.shape[0], rho_f)
+        else:  # H(P_ab) − H(p) ≤ ρ ⇔ KL(p ‖ u) ≤ ρ + KL(P_ab ‖ u): one uniform base shared by every row
+            base = np.full(S, 1.0 / S)
+            r = np.maximum(rho_f + kl_divergence(rows, base), 0.0)
+        warm = None if warm_multiplier is None else np.asarray(warm_multiplier, dtype=np.float64).reshape(-1)
+        sc = shared_cost_worst_case(Vv, base, r, warm_multiplier=warm, check=False)
+        return EnvironmentResult(
+            q_nominal=q_nom,
+            q_robust=R + gamma * sc.value.reshape(shape),
+            q_robust_lower=R + gamma * np.minimum(sc.dual, sc.value).reshape(shape),
+            rows=sc,
+            multiplier=sc.multiplier.reshape(shape),
+        )
+    wc = worst_case(Vv, rows, rho_f, spec.family)
     return EnvironmentResult(
         q_nominal=q_nom,
-        q_robust=R + gamma * value.reshape(shape),
-        q_robust_lower=R + gamma * np.minimum(dual, value).reshape(shape),
-        p_bar=p.reshape(P.shape),
-        multiplier=lam.reshape(shape),
+        q_robust=R + gamma * wc.value.reshape(shape),
+        q_robust_lower=R + gamma * np.minimum(wc.dual, wc.value).reshape(shape),
+        rows=wc.p.reshape(P.shape),
+        multiplier=wc.multiplier.reshape(shape),
     )
 
 
@@ -680,57 +568,6 @@ def _certify(
     return StageBound(value=value, upper=np.maximum(upper, value), x=x, q=wc.p, q_dual=q_dual)
 
 
-def _polish_corner(M: Array, m: Array, r: Array, x0: Array) -> tuple[Array, Array, Mask]:
-    """The stage solution where nature's divergence constraint is slack (λ = 0): a matrix game on the support.
-
-    With S the support of x0 and C the |S| cheapest columns of c = Mᵀx0 (scaled M ∈ [0, 1]), solve
-    (M_SC q_C)_a = v (a ∈ S), Σ q_C = 1 and (M_SCᵀ x_S)_j = w (j ∈ C), Σ x_S = 1 (square when
-    |S| = |C|), as in support enumeration. Returns x (B, k), the candidate q (B, n) (NaN rows where
-    this fails)
-    and a success mask; the caller certifies both (q must lie in the set).
-    """
-    B, k, n = M.shape
-    x = x0.copy()
-    q = np.full((B, n), np.nan)
-    ok = np.zeros(B, dtype=bool)
-    for b in range(B):
-        c = M[b].T @ x0[b]
-        supp = m[b] > 0
-        Sx = np.flatnonzero(x0[b] > 1e-6)
-        cols = np.flatnonzero(supp)
-        if Sx.size == 0 or Sx.size > cols.size:
-            continue
-        # nature's support: as many of the cheapest columns as x has actions (ties at the optimum)
-        C = np.sort(cols[np.argsort(c[cols], kind="stable")[: Sx.size]])
-        sub = M[b][np.ix_(Sx, C)]
-        t = C.size
-        A1 = np.zeros((t + 1, t + 1))
-        A1[:t, :t] = sub
-        A1[:t, t] = -1.0
-        A1[t, :t] = 1.0
-        A2 = np.zeros((t + 1, t + 1))
-        A2[:t, :t] = sub.T
-        A2[:t, t] = -1.0
-        A2[t, :t] = 1.0
-        rhs = np.zeros(t + 1)
-        rhs[t] = 1.0
-        try:
-            sq = np.linalg.solve(A1, rhs)
-            sx = np.linalg.solve(A2, rhs)
-        except np.linalg.LinAlgError:
-            continue
-        if np.any(sq[:t] < -1e-14) or np.any(sx[:t] < -1e-14):
-            continue
-        xb = np.zeros(k)
-        xb[Sx] = np.clip(sx[:t], 0.0, None)
-        qb = np.zeros(n)
-        qb[C] = np.clip(sq[:t], 0.0, None)
-        x[b] = xb / xb.sum()
-        q[b] = qb / qb.sum()
-        ok[b] = True
-    return x, q, ok
-
-
 def _pick(a: StageBound, b: StageBound, use_b: Mask) -> StageBound:
     sel = use_b[:, None]
     return StageBound(
@@ -761,14 +598,14 @@ def stage_max_min(
 ) -> StageBound:
     """max_{x ∈ Δ} min_{q ∈ U(ν, ρ)} xᵀ M q for a batch (B, k, n), with a certified bracket [value, upper].
 
-    The candidate x comes from ``warm_x`` (a previous sweep's maximiser) or from
-    :func:`~are_ref.stage.solve_stage`, and is polished: by Newton's method on the KKT system of the saddle
-    point where nature's divergence constraint binds (support S of x; (Mq*)_a equal on S, q* nature's Gibbs
-    response with KL(q* ‖ m) = r), or by the support linear solve of :func:`_polish_corner` where it is slack.
-    Every candidate is certified by the closed-form inner problem (value = min_q xᵀMq, upper = max_a (M q̂)_a
-    at a feasible q̂); rows whose gap exceeds ``gap_target`` · (1 + range M) fall back to ``solve_stage`` (then
-    at a tight tolerance), and the best certified candidate is kept. ``radius`` None: interaction off, exactly
-    max_a (Mν)_a at a pure x.
+    :func:`~are_ref.stage.solve_stage` (its active-set Newton method, started from ``warm_x``, a previous
+    sweep's maximiser, where given) solves the batch to ``gap_target`` relative to range M. Its x is certified
+    here by the closed-form inner problem (value = min(primal, dual) of min_q xᵀMq, upper = max_a (M q̂)_a at a
+    feasible q̂). Rows whose gap still exceeds ``gap_target`` · (1 + range M) are polished: by Newton's method on
+    the KKT system of the saddle point where nature's divergence constraint binds (support S of x; (Mq*)_a equal
+    on S, q* nature's Gibbs response with KL(q* ‖ m) = r), and by the support linear solve of
+    :func:`_polish_corner` where it is slack; the best certified candidate is kept. ``radius`` None:
+    interaction off, exactly max_a (Mν)_a at a pure x.
     """
     Ma = np.asarray(M, dtype=np.float64)
     nu_a = np.asarray(nu, dtype=np.float64)
@@ -787,8 +624,37 @@ def stage_max_min(
         wc = worst_case(Ma[:, 0, :], nu_a, rad, family)
         return StageBound(value=np.minimum(wc.value, wc.dual), upper=wc.value, x=np.ones((B, 1)), q=wc.p,
                           q_dual=wc.p)
+    wx = None
+    if warm_x is not None:
+        wx = np.asarray(warm_x, dtype=np.float64)
+        if wx.shape != (B, k):
+            raise ValueError(f"warm_x must have shape {(B, k)}, got {wx.shape}")
+        # a start needs a positive sum: rows that do not have one start from the uniform x
+        wx = np.where((np.all(wx >= 0, axis=1) & (wx.sum(axis=1) > 0))[:, None], np.clip(wx, 0.0, None), 1.0)
     rng_M = np.ptp(Ma, axis=(1, 2))
     target = gap_target * (1.0 + rng_M)
+    x0 = np.full((B, k), 1.0 / k) if wx is None else wx / wx.sum(axis=1, keepdims=True)
+    st, _ = _fast_stage(Ma, nu_a, rad, family, gap_target, x0)
+    best = _certify(Ma, nu_a, rad, family, st.x, st.dual_q)
+    for attempt in ("polish", "paths"):
+        need = np.flatnonzero((best.upper - best.value) > target)
+        if not need.size:
+            break
+        if attempt == "polish":
+            cand = _polish_rows(Ma[need], nu_a[need], rad[need], family, best.x[need], target[need])
+        else:  # solve_stage with its central-path and LP fallbacks
+            full = solve_stage(Ma[need], nu_a[need], rad[need], family, tol=gap_target, warm_x=best.x[need])
+            cand = _certify(Ma[need], nu_a[need], rad[need], family, full.x, full.dual_q)
+        use = (cand.upper - cand.value) < (best.upper[need] - best.value[need])
+        best = _replace_rows(best, need[use], cand.value[use], cand.upper[use], cand.x[use], cand.q[use],
+                             cand.q_dual[use])
+    return best
+
+
+def _polish_rows(Ma: Array, nu_a: Array, rad: Array, family: str, x0: Array, target: Array) -> StageBound:
+    """Certify x0, its interior Newton polish and its slack-regime support solve; the best per row (B, k, n)."""
+    B, k, n = Ma.shape
+    rng_M = np.ptp(Ma, axis=(1, 2))
     m, r = _base_radius(nu_a, rad, family)
     lo = Ma.min(axis=(1, 2))
     Ms = (Ma - lo[:, None, None]) / np.where(rng_M > 0, rng_M, 1.0)[:, None, None]
@@ -796,53 +662,29 @@ def stage_max_min(
     def better(a: StageBound, b: StageBound) -> Mask:
         return (b.upper - b.value) < (a.upper - a.value)
 
-    def polish(x0: Array) -> StageBound:
-        """Certify x0, its interior Newton polish and its slack-regime support solve; the best per row."""
-        wc = worst_case(np.einsum("bkn,bk->bn", Ms, x0), m, r, "kl")
-        lam = wc.multiplier
-        live = (r > 0) & (rng_M > 0)
-        best_c = _certify(Ma, nu_a, rad, family, x0)
-        interior = live & np.isfinite(lam) & (lam > 0)
-        if np.any(interior):
-            xi = x0.copy()
-            xp, okp = _polish_stage(Ms[interior], m[interior], r[interior], x0[interior], 1.0 / lam[interior])
-            xi[np.flatnonzero(interior)[okp]] = xp[okp]
-            cand = _certify(Ma, nu_a, rad, family, xi)
-            best_c = _pick(best_c, cand, better(best_c, cand))
-        # where the interior polish did not close the gap, try the slack regime (λ = 0)
-        slack = live & ((best_c.upper - best_c.value) > target)
-        if np.any(slack):
-            xs = x0.copy()
-            q_alt = np.full((B, n), np.nan)
-            xc, qc, okc = _polish_corner(Ms[slack], m[slack], r[slack], x0[slack])
-            sel = np.flatnonzero(slack)[okc]
-            xs[sel] = xc[okc]
-            q_alt[sel] = qc[okc]
-            cand = _certify(Ma, nu_a, rad, family, xs, q_alt)
-            best_c = _pick(best_c, cand, better(best_c, cand))
-        return best_c
-
-    best: StageBound | None = None
-    if warm_x is not None:
-        wx = np.asarray(warm_x, dtype=np.float64)
-        if wx.shape != (B, k):
-            raise ValueError(f"warm_x must have shape {(B, k)}, got {wx.shape}")
-        best = polish(wx)
-    for tol in (None, 1e-12):
-        need = np.ones(B, dtype=bool) if best is None else (best.upper - best.value) > target
-        if not np.any(need):
-            break
-        idx = np.flatnonzero(need)
-        st = solve_stage(Ma[idx], nu_a[idx], rad[idx], family) if tol is None else solve_stage(
-            Ma[idx], nu_a[idx], rad[idx], family, tol=tol)
-        start = np.full((B, k), 1.0 / k) if best is None else best.x.copy()
-        start[idx] = st.x
-        cand = polish(start)
-        raw = _replace_rows(cand, idx, st.value, st.dual_bound, st.x, st.q, st.dual_q)
-        cand = _pick(cand, raw, better(cand, raw))
-        best = cand if best is None else _pick(best, cand, need & better(best, cand))
-    assert best is not None
-    return best
+    wc = worst_case(np.einsum("bkn,bk->bn", Ms, x0), m, r, "kl")
+    lam = wc.multiplier
+    live = (r > 0) & (rng_M > 0)
+    best_c = _certify(Ma, nu_a, rad, family, x0)
+    interior = live & np.isfinite(lam) & (lam > 0)
+    if np.any(interior):
+        xi = x0.copy()
+        xp, okp = _polish_stage(Ms[interior], m[interior], r[interior], x0[interior], 1.0 / lam[interior])
+        xi[np.flatnonzero(interior)[okp]] = xp[okp]
+        cand = _certify(Ma, nu_a, rad, family, xi)
+        best_c = _pick(best_c, cand, better(best_c, cand))
+    # where the interior polish did not close the gap, try the slack regime (λ = 0)
+    slack = live & ((best_c.upper - best_c.value) > target)
+    if np.any(slack):
+        xs = x0.copy()
+        q_alt = np.full((B, n), np.nan)
+        xc, qc, okc = _polish_corner(Ms[slack], m[slack], r[slack], x0[slack])
+        sel = np.flatnonzero(slack)[okc]
+        xs[sel] = xc[okc]
+        q_alt[sel] = qc[okc]
+        cand = _certify(Ma, nu_a, rad, family, xs, q_alt)
+        best_c = _pick(best_c, cand, better(best_c, cand))
+    return best_c
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -1392,7 +1234,7 @@ def _finish(
     V: Array,
     x: Array,
     w: Array,
-    p_bar: Array,
+    kernel: Array | EnvironmentResult,
     lower: Array,
     upper: Array,
     values: Array,
@@ -1403,8 +1245,9 @@ def _finish(
     q = w.sum(axis=1)
     q = np.clip(q, 0.0, None)
     q = q / q.sum(axis=1, keepdims=True)
-    qv = R + gamma * (p_bar @ V)
-    return BellmanResult(values, lower, upper, x, q, w, p_bar, qv, lam, env_lam, exact)
+    # R + γ P̄·V: the environment's Q̲ (its rows are not formed), or from the given rows
+    qv = kernel.q_robust if isinstance(kernel, EnvironmentResult) else R + gamma * (kernel @ V)
+    return BellmanResult(values, lower, upper, x, q, w, kernel, qv, lam, env_lam, exact)
 
 
 def _lam_max(gamma: float, V: Array, rho_env: float) -> float:
@@ -1454,11 +1297,11 @@ def evaluation_operator(
         assert spec.rho_int is not None
         val, w = _sequential_rows(envr.q_nominal, envr.q_robust, X, N, spec.rho_int, spec.family,
                                   spec.perturb_own)
-        return _finish(R, g, Vv, X, w, envr.p_bar, val, val.copy(), val.copy(), nan_s, envr.multiplier, True)
+        return _finish(R, g, Vv, X, w, envr, val, val.copy(), val.copy(), nan_s, envr.multiplier, True)
     v_hi, v_lo, w = _inner_int(envr.q_robust, X, N, spec.rho_int, spec.family, spec.perturb_own)
     # the environment's certified lower bound enters the lower bracket (monotone, 1-Lipschitz)
     lower = v_lo - envr.gap
-    return _finish(R, g, Vv, X, w, envr.p_bar, lower, v_hi, v_hi.copy(), nan_s, envr.multiplier, True)
+    return _finish(R, g, Vv, X, w, envr, lower, v_hi, v_hi.copy(), nan_s, envr.multiplier, True)
 
 
 def optimality_operator(
@@ -1528,26 +1371,26 @@ def optimality_operator(
         else:
             qf = w.sum(axis=1)
             ub = np.max(np.einsum("sab,sb->sa", envr.q_nominal, qf), axis=1)
-        return _finish(R, g, Vv, X, w, envr.p_bar, val, np.maximum(ub, val), val.copy(), nan_s,
+        return _finish(R, g, Vv, X, w, envr, val, np.maximum(ub, val), val.copy(), nan_s,
                        envr.multiplier, False)
     if sequential:  # k == 1: x is fixed
         assert spec.rho_int is not None
         X = np.ones((S, 1))
         val, w = _sequential_rows(envr.q_nominal, Qr, X, N, spec.rho_int, spec.family, spec.perturb_own)
-        return _finish(R, g, Vv, X, w, envr.p_bar, val, val.copy(), val.copy(), nan_s, envr.multiplier, True)
+        return _finish(R, g, Vv, X, w, envr, val, val.copy(), val.copy(), nan_s, envr.multiplier, True)
     if int_trivial:
         sb = stage_max_min(Qr, N, None, spec.family)
         w = sb.x[:, :, None] * N[:, None, :]
-        return _finish(R, g, Vv, sb.x, w, envr.p_bar, sb.value - envr.gap, sb.upper, sb.value, nan_s,
+        return _finish(R, g, Vv, sb.x, w, envr, sb.value - envr.gap, sb.upper, sb.value, nan_s,
                        envr.multiplier, True)
     if spec.perturb_own:
         X, val, w = _own_best(Qr, N, spec)
-        return _finish(R, g, Vv, X, w, envr.p_bar, val - envr.gap, val.copy(), val.copy(), nan_s,
+        return _finish(R, g, Vv, X, w, envr, val - envr.gap, val.copy(), val.copy(), nan_s,
                        envr.multiplier, True)
     sb = stage_max_min(Qr, N, spec.rho_int, spec.family, warm_x=None if warm is None else warm.x,
                        gap_target=tol)
     w = sb.x[:, :, None] * sb.q[:, None, :]
-    return _finish(R, g, Vv, sb.x, w, envr.p_bar, sb.value - envr.gap, sb.upper, sb.value, nan_s,
+    return _finish(R, g, Vv, sb.x, w, envr, sb.value - envr.gap, sb.upper, sb.value, nan_s,
                    envr.multiplier, True)
 
 

@@ -45,7 +45,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from are_ref.entropy import kl_divergence
 from are_ref.spec import check_family
-from are_ref.worst_case import _base_and_radius, _prepare, _solve_clarabel, _tilt, set_divergence, worst_case
+from are_ref.worst_case import _base_and_radius, _prepare, _solve_clarabel, _tilt, in_set, set_divergence, worst_case
 
 __all__ = ["StageResult", "solve_stage", "solve_stage_cvxpy", "STAGE_TOL"]
 
@@ -162,8 +162,51 @@ def solve_stage(
     _prepare(M2[:, 0, :], nu2, r2)  # validates nominal_q rows and radius as worst_case does
     B, k, n = M2.shape
     x0 = np.full((B, k), 1.0 / k) if warm_x is None else _prepare_warm(warm_x, lead, k)
-    m, r = _base_and_radius(nu2, r2, family)
+    res, miss = _fast_stage(M2, nu2, r2, family, tol, x0)
+    if np.any(miss):
+        # rows neither Newton nor the support solve certified (the KL constraint barely binding, ties,
+        # ill-conditioning): the central paths and the LP, and per row the candidate with the smaller gap
+        idx = np.flatnonzero(miss)
+        m, r = _base_and_radius(nu2[idx], r2[idx], family)
+        lo = M2[idx].min(axis=(1, 2))
+        rng = M2[idx].max(axis=(1, 2)) - lo
+        Ms = (M2[idx] - lo[:, None, None]) / rng[:, None, None]
+        fb = _solve_by_paths(M2[idx], nu2[idx], r2[idx], family, Ms, m, r, rng, tol)
+        take = (fb.dual_bound - fb.value) < (res.dual_bound[idx] - res.value[idx])
+        res = _replace(res, idx[take], fb, take, res.iterations + fb.iterations)
+    return StageResult(
+        value=res.value.reshape(lead),
+        x=res.x.reshape(*lead, k),
+        q=res.q.reshape(*lead, n),
+        dual_bound=res.dual_bound.reshape(lead),
+        dual_q=res.dual_q.reshape(*lead, n),
+        iterations=int(res.iterations),
+    )
 
+
+def _replace(res: StageResult, rows: NDArray[np.intp], other: StageResult, take: NDArray[np.bool_],
+             iterations: int) -> StageResult:
+    """``res`` with its rows ``rows`` replaced by the rows ``take`` of ``other`` (flat (B,) records)."""
+    out = StageResult(value=res.value.copy(), x=res.x.copy(), q=res.q.copy(), dual_bound=res.dual_bound.copy(),
+                      dual_q=res.dual_q.copy(), iterations=iterations)
+    out.value[rows], out.x[rows], out.q[rows] = other.value[take], other.x[take], other.q[take]
+    out.dual_bound[rows], out.dual_q[rows] = other.dual_bound[take], other.dual_q[take]
+    return out
+
+
+def _fast_stage(
+    M2: NDArray[np.float64],
+    nu2: NDArray[np.float64],
+    r2: NDArray[np.float64],
+    family: str,
+    tol: float,
+    x0: NDArray[np.float64],
+) -> tuple[StageResult, NDArray[np.bool_]]:
+    """The fast path on validated flat inputs (B, k, n), (B, n), (B,), start x0 (B, k): closed forms where q is
+    pinned, active-set Newton, the support solve where Newton ends in the LP regime; each x certified by the
+    closed-form inner problem. Returns the flat record and the mask of rows whose gap exceeds tol · range(M)."""
+    B, k, n = M2.shape
+    m, r = _base_and_radius(nu2, r2, family)
     lo = M2.min(axis=(1, 2))
     rng = M2.max(axis=(1, 2)) - lo
     scale = np.where(rng > 0, rng, 1.0)
@@ -191,23 +234,49 @@ def solve_stage(
     q = inner.p
     miss = run & ((upper - value) > tol * rng)
     if np.any(miss):
-        # rows Newton did not certify (the KL constraint slack at the optimum, ties, ill-conditioning): the
-        # central paths and the LP, and per row whichever candidate certifies the smaller gap
+        # Newton's x is near the LP regime's optimum (λ → 0) on most of these rows: the support solve of the
+        # matrix game there, certified (its q must lie in the set, its x is evaluated in closed form)
         idx = np.flatnonzero(miss)
-        fb = _solve_by_paths(M2[idx], nu2[idx], r2[idx], family, Ms[idx], m[idx], r[idx], rng[idx], tol)
-        iters += fb.iterations
-        take = (fb.dual_bound - fb.value) < (upper[idx] - value[idx])
-        rows = idx[take]
-        x[rows], value[rows], q[rows] = fb.x[take], fb.value[take], fb.q[take]
-        q_cert[rows], upper[rows] = fb.dual_q[take], fb.dual_bound[take]
-    return StageResult(
-        value=value.reshape(lead),
-        x=x.reshape(*lead, k),
-        q=q.reshape(*lead, n),
-        dual_bound=upper.reshape(lead),
-        dual_q=q_cert.reshape(*lead, n),
-        iterations=int(iters),
-    )
+        xc, qc, okc = _polish_corner(Ms[idx], m[idx], r[idx], x[idx])
+        if np.any(okc):
+            rows = idx[okc]
+            cand = worst_case(np.einsum("bkn,bk->bn", M2[rows], xc[okc]), nu2[rows], r2[rows], family)
+            qa = qc[okc]
+            feas = in_set(qa, nu2[rows], r2[rows], family, atol=0.0)
+            up_resp = np.max(np.einsum("bkn,bn->bk", M2[rows], cand.p), axis=1)
+            up_lp = np.where(feas, np.max(np.einsum("bkn,bn->bk", M2[rows], qa), axis=1), np.inf)
+            use_lp = up_lp < up_resp
+            up_c = np.where(use_lp, up_lp, up_resp)
+            q_c = np.where(use_lp[:, None], qa, cand.p)
+            take = (up_c - cand.value) < (upper[rows] - value[rows])
+            tr = rows[take]
+            x[tr], value[tr], q[tr] = xc[okc][take], cand.value[take], cand.p[take]
+            q_cert[tr], upper[tr] = q_c[take], up_c[take]
+        miss = run & ((upper - value) > tol * rng)
+    if np.any(miss):
+        # the support guess was wrong: the LP min_{q ∈ Δ(supp m)} max_k (Mq)_k by HiGHS (about 1 ms a game);
+        # where its q lies in the set, the stage game is that LP (U ⊆ Δ(supp m)) and its dual x is optimal
+        found = []
+        for b in np.flatnonzero(miss):
+            lp = _lp_nature(Ms[b], m[b] > 0)
+            if lp is not None and in_set(lp[0], nu2[b], r2[b], family, atol=0.0):
+                found.append((b, lp[0], lp[1]))
+        if found:
+            rows = np.array([f[0] for f in found])
+            q_lp, x_lp = np.array([f[1] for f in found]), np.array([f[2] for f in found])
+            cand = worst_case(np.einsum("bkn,bk->bn", M2[rows], x_lp), nu2[rows], r2[rows], family)
+            up_resp = np.max(np.einsum("bkn,bn->bk", M2[rows], cand.p), axis=1)
+            up_lp = np.max(np.einsum("bkn,bn->bk", M2[rows], q_lp), axis=1)
+            use_lp = up_lp < up_resp
+            up_c = np.where(use_lp, up_lp, up_resp)
+            take = (up_c - cand.value) < (upper[rows] - value[rows])
+            tr = rows[take]
+            x[tr], value[tr], q[tr] = x_lp[take], cand.value[take], cand.p[take]
+            q_cert[tr] = np.where(use_lp[take, None], q_lp[take], cand.p[take])
+            upper[tr] = up_c[take]
+        miss = run & ((upper - value) > tol * rng)
+    res = StageResult(value=value, x=x, q=q, dual_bound=upper, dual_q=q_cert, iterations=int(iters))
+    return res, miss
 
 
 def _prepare_warm(warm_x: ArrayLike, lead: tuple[int, ...], k: int) -> NDArray[np.float64]:
@@ -253,7 +322,7 @@ def _active_set_newton(
     r: NDArray[np.float64],
     x0: NDArray[np.float64],
     tol: float,
-    max_iter: int = 50,
+    max_iter: int = 25,
 ) -> _NewtonResult:
     r"""max F(x, λ) over x ∈ Δ, λ > 0 by an active-set Newton method, for scaled payoffs Ms ∈ [0, 1] (B, k, n),
     base m (B, n) with at least two support points and radius r > 0 (B,).
@@ -288,6 +357,7 @@ def _active_set_newton(
     q, F = _gibbs(Ms, logm, r, x, lam)
     done = np.zeros(B, dtype=bool)
     converged = np.zeros(B, dtype=bool)
+    face_done = np.ones(B, dtype=bool)  # the start's support may miss an action: test the multipliers at once
     step_tol = np.sqrt(0.01 * tol)
     total = 0
     for _it in range(max_iter):
@@ -301,9 +371,10 @@ def _active_set_newton(
         nu = np.sum(xa * Mq, axis=1)  # the multiplier of Σx = 1 (equal to (Mq)_a on the support at optimum)
         gl = Fa - nu  # λ ∂F/∂λ = λ (KL(q ‖ m) − r), without the cancellation of KL − r
         free = xa > 0
+        # add an action only once the current face is solved (else a just-dropped action ping-pongs back)
         viol = np.where(free, -np.inf, Mq - nu[:, None])
         j = np.argmax(viol, axis=1)
-        enter = viol[np.arange(A), j] > 0.1 * tol
+        enter = face_done[act] & (viol[np.arange(A), j] > 0.1 * tol)
         free[np.flatnonzero(enter), j[enter]] = True
         fm = free.astype(np.float64)
         # C = Cov_q(M) restricted to the free actions
@@ -317,7 +388,10 @@ def _active_set_newton(
         K[:, k, :k] = -Cx
         K[:, k, k] = np.sum(Cx * xa, axis=1)
         diag = np.einsum("bii->bi", K)
-        diag[:, : k + 1] += (1e-13 * np.max(diag[:, : k + 1], axis=1) + 1e-300)[:, None]
+        # Levenberg–Marquardt term δ = 10·‖projected gradient‖²: bounded steps where the face is too large for
+        # nature's effective support (C singular: F linear along a direction), Newton's rate as δ → 0
+        pg = la * (np.max(np.where(free, np.abs(Mq - nu[:, None]), 0.0), axis=1) + np.abs(gl))
+        diag[:, : k + 1] += (np.maximum(1e-13 * np.max(diag[:, : k + 1], axis=1), 10.0 * pg**2) + 1e-300)[:, None]
         diag[:, :k] += 1.0 - fm
         K[:, :k, k + 1] = fm
         K[:, k + 1, :k] = fm
@@ -367,11 +441,65 @@ def _active_set_newton(
             accepted[g] = True
             s[todo[~good]] *= 0.5
         small = (s >= 1.0) & (np.max(np.abs(d), axis=1) <= step_tol) & (np.abs(e) <= step_tol) & ~enter
-        fin = small & accepted
+        face_done[act] = accepted & (s >= 1.0) & (np.max(np.abs(d), axis=1) <= 1e-3) & (np.abs(e) <= 1e-3)
+        fin = small & accepted & ~np.any(np.where(xa > 0, False, viol > 0.1 * tol), axis=1)
         converged[act[fin]] = True
         done[act[fin | ~accepted]] = True
         done[act[lam[act] < 1e-12]] = True
     return _NewtonResult(x=x / x.sum(axis=1, keepdims=True), lam=lam, converged=converged, iterations=total)
+
+
+def _polish_corner(
+    M: NDArray[np.float64], m: NDArray[np.float64], r: NDArray[np.float64], x0: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+    """The stage solution where nature's divergence constraint is slack (λ = 0): a matrix game on the support.
+
+    With S the support of x0 and C the |S| cheapest columns of c = Mᵀx0 (scaled M ∈ [0, 1]), solve
+    (M_SC q_C)_a = v (a ∈ S), Σ q_C = 1 and (M_SCᵀ x_S)_j = w (j ∈ C), Σ x_S = 1 (square when
+    |S| = |C|), as in support enumeration. Returns x (B, k), the candidate q (B, n) (NaN rows where
+    this fails)
+    and a success mask; the caller certifies both (q must lie in the set).
+    """
+    B, k, n = M.shape
+    x = x0.copy()
+    q = np.full((B, n), np.nan)
+    ok = np.zeros(B, dtype=bool)
+    for b in range(B):
+        c = M[b].T @ x0[b]
+        supp = m[b] > 0
+        Sx = np.flatnonzero(x0[b] > 1e-6)
+        cols = np.flatnonzero(supp)
+        if Sx.size == 0 or Sx.size > cols.size:
+            continue
+        # nature's support: as many of the cheapest columns as x has actions (ties at the optimum)
+        C = np.sort(cols[np.argsort(c[cols], kind="stable")[: Sx.size]])
+        sub = M[b][np.ix_(Sx, C)]
+        t = C.size
+        A1 = np.zeros((t + 1, t + 1))
+        A1[:t, :t] = sub
+        A1[:t, t] = -1.0
+        A1[t, :t] = 1.0
+        A2 = np.zeros((t + 1, t + 1))
+        A2[:t, :t] = sub.T
+        A2[:t, t] = -1.0
+        A2[t, :t] = 1.0
+        rhs = np.zeros(t + 1)
+        rhs[t] = 1.0
+        try:
+            sq = np.linalg.solve(A1, rhs)
+            sx = np.linalg.solve(A2, rhs)
+        except np.linalg.LinAlgError:
+            continue
+        if np.any(sq[:t] < -1e-14) or np.any(sx[:t] < -1e-14):
+            continue
+        xb = np.zeros(k)
+        xb[Sx] = np.clip(sx[:t], 0.0, None)
+        qb = np.zeros(n)
+        qb[C] = np.clip(sq[:t], 0.0, None)
+        x[b] = xb / xb.sum()
+        q[b] = qb / qb.sum()
+        ok[b] = True
+    return x, q, ok
 
 
 def _solve_by_paths(
