@@ -24,12 +24,15 @@ Its derivatives, with q the Gibbs tilt of m at costs Mᵀx and temperature λ:
 ∇ₓF = M q, ∂_λ F = KL(q ‖ m) − r, ∇²F = −(1/λ) J Cov_q Jᵀ with J = [M; −(Mᵀx)ᵀ/λ].
 The fast solver maximises F by an active-set Newton method (:func:`_active_set_newton`): Newton steps on the
 equality-constrained problem over the current support of x (and λ, in the scaled variable dλ = λ·e), actions
-dropped by a ratio test when they reach 0 and added when their multiplier (Mq)_a − xᵀMq is positive, an Armijo
-search on F. F is smooth where λ > 0, so the iteration converges quadratically once the support is right:
-7–10 steps from the uniform x on random games, 2–4 from a nearby warm start. Games it does not settle (nature's
-constraint slack at the optimum, λ* = 0: the LP regime, degenerate ties) fall back to the earlier method: the
-central path of max t·F + Σ log x_k + log λ (damped Newton in scaled variables, up to t = (k + 1)/ε), nature's
-own central path where the agent's q̂ does not close the gap, and the LP by HiGHS where the constraint is slack.
+dropped by a ratio test when they reach 0 and added, once the current face is solved, where their multiplier
+(Mq)_a − xᵀMq is positive; a Levenberg–Marquardt term that vanishes at the optimum and an Armijo search on F.
+F is smooth where λ > 0, so the iteration converges quadratically once the support is right: 7–17 steps from
+the uniform x on random 5 × 25 games, 2 from a nearby warm start (a sweep's previous x). Where nature's
+constraint is slack at the optimum (λ* = 0: the game is the matrix game on supp m) Newton stalls as λ → 0; those
+games go to the support solve of the matrix game (:func:`_polish_corner`), then to the LP by HiGHS
+(:func:`_lp_nature`), each certified, and what remains (the constraint barely binding, degenerate ties) to the
+earlier method: the central path of max t·F + Σ log x_k + log λ (damped Newton in scaled variables, up to
+t = (k + 1)/ε) and nature's own central path where the agent's q̂ does not close the gap.
 
 Certificate. For the returned x the closed-form inner problem gives the *primal bound* v_lo = min_{q ∈ U} xᵀMq (the
 value x guarantees) and its minimiser q; the *dual bound* v_hi = max_k (Mq)_k is what the best pure action earns
@@ -334,12 +337,16 @@ def _active_set_newton(
                 \qquad \nabla F = \big(Mq,\; \lambda\,\partial_\lambda F = F - x^\top M q\big)
 
     (F is positively homogeneous in (x, λ), so (x, 1) spans the Hessian's null space; Σ dx = 0 excludes it).
-    Each step solves the equality-constrained Newton system on the free set (x_a > 0, plus the action with the
-    largest multiplier violation (Mq)_a − xᵀMq > tol/10 at x_a = 0), then a ratio test (the blocking x_a is set to
-    0 and leaves the free set) and an Armijo backtrack on F; λ moves as λ e^{s·e} (> 0; the Newton step to first
-    order). A row stops when a full step of size ≤ √(tol/100) was taken with no action to add (the next error is
-    of order its square), when its line search stalls, or when λ < 1e-12 (the constraint is slack at the optimum:
-    the LP regime, left to the caller's fallback). The caller certifies x with the closed-form inner problem.
+    Each step solves the equality-constrained Newton system on the free set (x_a > 0, plus, once the current face
+    is solved (the last step full and ≤ 1e-3), the action with the largest multiplier violation
+    (Mq)_a − xᵀMq > tol/10 at x_a = 0), regularised by δ = 10‖projected gradient‖² (Levenberg–Marquardt: bounded
+    steps where C is singular, nature's tilt living on ≤ |free| columns; Newton's rate as δ → 0), with the
+    projected gradient instead where the solve gives no ascent direction and the step scaled to |e| ≤ 3; then a
+    ratio test (the blocking x_a is set to 0 and leaves the free set) and an Armijo backtrack on F; λ moves as
+    λ e^{s·e} (> 0; the Newton step to first order). A row stops when a full step of size ≤ √(tol/100) was
+    taken with no action to add (the next error is of order its square), when its line search stalls, or when
+    λ < 1e-6 (scaled payoffs: nature's tilt then weighs every column 3e-5 above the cheapest by ≤ e^{−30}; the LP
+    regime, left to the caller's support solve). The caller certifies x with the closed-form inner problem.
     """
     B, k, n = Ms.shape
     supp = m > 0
@@ -445,7 +452,7 @@ def _active_set_newton(
         fin = small & accepted & ~np.any(np.where(xa > 0, False, viol > 0.1 * tol), axis=1)
         converged[act[fin]] = True
         done[act[fin | ~accepted]] = True
-        done[act[lam[act] < 1e-12]] = True
+        done[act[lam[act] < 1e-6]] = True
     return _NewtonResult(x=x / x.sum(axis=1, keepdims=True), lam=lam, converged=converged, iterations=total)
 
 

@@ -19,7 +19,7 @@ from scipy.optimize import brentq, linprog
 from strategies import stochastic_kernels
 
 from are_ref.entropy import shannon_entropy
-from are_ref.stage import STAGE_TOL, StageResult, _active_set_newton, solve_stage, solve_stage_cvxpy
+from are_ref.stage import STAGE_TOL, StageResult, _active_set_newton, _fast_stage, solve_stage, solve_stage_cvxpy
 from are_ref.worst_case import _base_and_radius, in_set, worst_case
 
 FAMILIES = ("entropy", "kl")
@@ -267,6 +267,26 @@ def test_newton_certifies_games_with_a_binding_constraint(family: str) -> None:
     inner = worst_case(np.einsum("bkn,bk->bn", M[ok], res.x[ok]), nu[ok], r[ok], family)
     upper = np.max(np.einsum("bkn,bn->bk", M[ok], inner.p), axis=1)
     assert np.all(upper - inner.value <= STAGE_TOL * payoff_range(M[ok]))
+
+
+@pytest.mark.parametrize("family", FAMILIES)
+def test_fast_path_certifies_the_lp_regime(family: str) -> None:
+    """Square random games (k = n = 5, the tabular sweeps' stages) at radii where nature's constraint is often
+    slack at the optimum (λ* = 0): the fast path (Newton, then the support solve and HiGHS) certifies all but a
+    few percent without the central paths, and its values agree with solve_stage's."""
+    rng = np.random.default_rng(3)
+    B = 200
+    M = rng.normal(size=(B, 5, 5))
+    nu = rng.dirichlet(np.ones(5), size=B)
+    r = np.full(B, 0.5)
+    res, miss = _fast_stage(M, nu, r, family, STAGE_TOL, np.full((B, 5), 0.2))
+    assert np.mean(miss) <= 0.03
+    ok = ~miss
+    scale = payoff_range(M)
+    assert np.all(res.dual_bound[ok] - res.value[ok] <= STAGE_TOL * scale[ok])
+    assert np.all(in_set(res.dual_q, nu, r, family))
+    full = solve_stage(M, nu, r, family)
+    assert np.all(np.abs(full.value - res.value)[ok] <= 2 * STAGE_TOL * scale[ok])
 
 
 # ------------------------------------------------------------------------------------------------------------
