@@ -75,7 +75,8 @@ class StageResult:
         The feasible q̂ certifying the dual bound (nature's minimax strategy up to the gap). It differs from
         ``q`` where nature's response to x is not unique (ties in xᵀM at the optimum).
     iterations : int
-        Newton iterations used (summed over stages; the batch's slowest row).
+        Newton steps of the active-set method (the batch's slowest row), plus those of the central paths (summed
+        over their stages) where rows fell back to them.
     """
 
     value: NDArray[np.float64]
