@@ -25,9 +25,10 @@ Its derivatives, with q the Gibbs tilt of m at costs Mᵀx and temperature λ:
 The fast solver maximises F by an active-set Newton method (:func:`_active_set_newton`): Newton steps on the
 equality-constrained problem over the current support of x (and λ, in the scaled variable dλ = λ·e), actions
 dropped by a ratio test when they reach 0 and added, once the current face is solved, where their multiplier
-(Mq)_a − xᵀMq is positive; a Levenberg–Marquardt term that vanishes at the optimum and an Armijo search on F.
-F is smooth where λ > 0, so the iteration converges quadratically once the support is right: 7–17 steps from
-the uniform x on random 5 × 25 games, 2 from a nearby warm start (a sweep's previous x). Where nature's
+(Mq)_a − xᵀMq is positive; a Levenberg–Marquardt term that vanishes at the optimum, an Armijo search on F,
+and λ re-optimised for each new x by scalar Newton steps. F is smooth where λ > 0, so the iteration converges
+quadratically once the support is right: 6–12 steps from the uniform x on random 5 × 25 games, 2 from a nearby
+warm start (a sweep's previous x). Where nature's
 constraint is slack at the optimum (λ* = 0: the game is the matrix game on supp m) Newton stalls as λ → 0; those
 games go to the support solve of the matrix game (:func:`_polish_corner`), then to the LP by HiGHS
 (:func:`_lp_nature`), each certified, and what remains (the constraint barely binding, degenerate ties) to the
@@ -312,6 +313,35 @@ def _gibbs(
     return q, F
 
 
+def _lambda_steps(
+    Ms: NDArray[np.float64], logm: NDArray[np.float64], r: NDArray[np.float64], x: NDArray[np.float64],
+    lam: NDArray[np.float64], q: NDArray[np.float64], F: NDArray[np.float64], steps: int = 2,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Newton steps on λ ↦ F(x, λ) at fixed x in the scaled variable (λ e^{e}, e = λ ∂_λF / (Var_q(c)/λ)),
+    each capped at |e| ≤ 3 and kept only where F does not fall (F(x, ·) is concave). Returns λ, q, F."""
+    lam, q, F = lam.copy(), q.copy(), F.copy()
+    c = np.einsum("bkn,bk->bn", Ms, x)
+    rows = np.arange(x.shape[0])
+    for _ in range(steps):
+        qc = np.sum(q[rows] * c[rows], axis=1)
+        var = np.sum(q[rows] * c[rows] ** 2, axis=1) - qc * qc
+        gl = F[rows] - qc  # λ ∂F/∂λ
+        with np.errstate(divide="ignore", invalid="ignore"):
+            e = np.clip(np.where(var > 0, gl * lam[rows] / var, 0.0), -3.0, 3.0)
+        # rows whose λ is already within 1e-6 (relative) of the partial optimum are left to the joint step
+        move = np.abs(e) > 1e-6
+        rows, e = rows[move], e[move]
+        if rows.size == 0:
+            break
+        ln = lam[rows] * np.exp(e)
+        qn, Fn = _gibbs(Ms[rows], logm[rows], r[rows], x[rows], ln)
+        up = Fn >= F[rows]
+        u = rows[up]
+        lam[u], q[u], F[u] = ln[up], qn[up], Fn[up]
+        rows = u
+    return lam, q, F
+
+
 @dataclass(frozen=True)
 class _NewtonResult:
     x: NDArray[np.float64]
@@ -344,10 +374,12 @@ def _active_set_newton(
     steps where C is singular, nature's tilt living on ≤ |free| columns; Newton's rate as δ → 0), with the
     projected gradient instead where the solve gives no ascent direction and the step scaled to |e| ≤ 3; then a
     ratio test (the blocking x_a is set to 0 and leaves the free set) and an Armijo backtrack on F; λ moves as
-    λ e^{s·e} (> 0; the Newton step to first order). A row stops when a full step of size ≤ √(tol/100) was
-    taken with no action to add (the next error is of order its square), when its line search stalls, or when
-    λ < 1e-6 (scaled payoffs: nature's tilt then weighs every column 3e-5 above the cheapest by ≤ e^{−30}; the LP
-    regime, left to the caller's support solve). The caller certifies x with the closed-form inner problem.
+    λ e^{s·e} (> 0; the Newton step to first order), then up to two scalar Newton steps on F(x, ·)
+    (:func:`_lambda_steps`) move it towards its partial optimum for the new x. A row stops when a full step of
+    size ≤ √(tol/100) was taken with no action to add (the next error is of order its square), when its line
+    search stalls, or when λ < 1e-6 (scaled payoffs: nature's tilt then weighs every column 3e-5 above the
+    cheapest by ≤ e^{−30}; the LP regime, left to the caller's support solve). The caller certifies x with the
+    closed-form inner problem.
     """
     B, k, n = Ms.shape
     supp = m > 0
@@ -448,6 +480,13 @@ def _active_set_newton(
             x[rows], lam[rows], q[rows], F[rows] = xn[good], ln[good], qn[good], Fn[good]
             accepted[g] = True
             s[todo[~good]] *= 0.5
+        # λ re-optimised for the new x (safeguarded scalar Newton steps on the concave F(x, ·)): the joint
+        # model's λ step is unreliable where C is ill-conditioned, and a joint step from a λ far from its
+        # partial optimum wanders along the λ → 0 ridge
+        acc_rows = act[accepted]
+        if acc_rows.size:
+            lam[acc_rows], q[acc_rows], F[acc_rows] = _lambda_steps(
+                Ms[acc_rows], logm[acc_rows], r[acc_rows], x[acc_rows], lam[acc_rows], q[acc_rows], F[acc_rows])
         small = (s >= 1.0) & (np.max(np.abs(d), axis=1) <= step_tol) & (np.abs(e) <= step_tol) & ~enter
         face_done[act] = accepted & (s >= 1.0) & (np.max(np.abs(d), axis=1) <= 1e-3) & (np.abs(e) <= 1e-3)
         fin = small & accepted & ~np.any(np.where(xa > 0, False, viol > 0.1 * tol), axis=1)

@@ -250,8 +250,8 @@ def test_warm_start_near_the_optimum_takes_few_steps(family: str) -> None:
 def test_newton_certifies_games_with_a_binding_constraint(family: str) -> None:
     """The active-set Newton method alone (no fallback) on random games with radii in [0.01, 1]: every row it
     reports converged is certified to STAGE_TOL by the closed form, and the rows it leaves to the fallback are
-    the near-LP regime (nature's multiplier λ < 1e-6 of the payoff range, its constraint almost slack), a few
-    percent of them."""
+    the LP regime (nature's multiplier at solve_stage's optimum below 1e-6 of the payoff range: its constraint
+    slack), a few percent of them."""
     rng = np.random.default_rng(8)
     B, k, n = 300, 4, 12
     M = rng.normal(size=(B, k, n))
@@ -262,7 +262,10 @@ def test_newton_certifies_games_with_a_binding_constraint(family: str) -> None:
     Ms = (M - lo[:, None, None]) / payoff_range(M)[:, None, None]
     res = _active_set_newton(Ms, m, rad, np.full((B, k), 1.0 / k), STAGE_TOL)
     assert np.mean(res.converged) >= 0.95
-    assert np.all(res.converged | (res.lam < 1e-6))
+    rest = ~res.converged
+    opt = solve_stage(M[rest], nu[rest], r[rest], family)
+    lam_opt = worst_case(np.einsum("bkn,bk->bn", Ms[rest], opt.x), m[rest], rad[rest], "kl").multiplier
+    assert np.all(lam_opt < 1e-6)
     ok = res.converged
     inner = worst_case(np.einsum("bkn,bk->bn", M[ok], res.x[ok]), nu[ok], r[ok], family)
     upper = np.max(np.einsum("bkn,bn->bk", M[ok], inner.p), axis=1)
