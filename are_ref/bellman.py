@@ -372,14 +372,15 @@ def environment_worst_case(
     P = np.asarray(transitions, dtype=np.float64)
     Vv = np.asarray(V, dtype=np.float64)
     rho = spec.rho_env if radius == "spec" else radius
-    q_nom = R + gamma * (P @ Vv)
+    S = P.shape[0]
+    rows = P.reshape(-1, S)
+    use_fast = fast if fast is not None else rows.size >= FAST_ENV_MIN_ENTRIES
+    if rho is None or gamma == 0.0 or not use_fast or spec.family != "kl":
+        q_nom = R + gamma * (P @ Vv)
     if rho is None or gamma == 0.0:
         nan = np.full(R.shape, np.nan)
         return EnvironmentResult(q_nom, q_nom, q_nom, P, nan)  # p_bar is the (read-only) kernel itself
     rho_f = float(rho)
-    S = P.shape[0]
-    rows = P.reshape(-1, S)
-    use_fast = fast if fast is not None else rows.size >= FAST_ENV_MIN_ENTRIES
     shape = R.shape
     if use_fast:
         if spec.family == "kl":
@@ -389,6 +390,8 @@ def environment_worst_case(
             r = np.maximum(rho_f + kl_divergence(rows, base), 0.0)
         warm = None if warm_multiplier is None else np.asarray(warm_multiplier, dtype=np.float64).reshape(-1)
         sc = shared_cost_worst_case(Vv, base, r, warm_multiplier=warm, check=False)
+        if spec.family == "kl":  # P·V from the same matrix product (the first Chebyshev moment)
+            q_nom = R + gamma * sc.nominal.reshape(shape)
         return EnvironmentResult(
             q_nominal=q_nom,
             q_robust=R + gamma * sc.value.reshape(shape),

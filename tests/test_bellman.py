@@ -19,7 +19,6 @@ from are_ref import UncertaintySpec, solve_stage_cvxpy, worst_case, worst_case_c
 from are_ref import games as builtin
 from are_ref.bellman import (
     _sequential_rows,
-    _shared_cost_worst_case,
     _simplex_grid,
     action_values,
     environment_worst_case,
@@ -33,6 +32,7 @@ from are_ref.bellman import (
 from are_ref.entropy import shannon_entropy
 from are_ref.game import Game
 from are_ref.spec import Family, Structure
+from are_ref.worst_case import in_set
 
 FAMILY_LIST: tuple[Family, ...] = ("kl", "entropy")
 STRUCTURE_LIST: tuple[Structure, ...] = ("rectangular", "sequential", "pooled")
@@ -141,16 +141,25 @@ def _pad(c: np.ndarray, B: int, n: int) -> np.ndarray:
     return V
 
 
-def test_shared_cost_solver_directly_against_worst_case() -> None:
-    rng = np.random.default_rng(3)
-    base = rng.dirichlet(np.ones(6), size=50)
-    c = rng.normal(size=6)
-    radius = rng.uniform(0.0, 2.0, size=50)
-    value, dual, p, lam, _ = _shared_cost_worst_case(c, base, radius)
-    ref = worst_case(c, base, radius, "kl")
-    np.testing.assert_allclose(value, ref.value, atol=1e-11)
-    assert np.all(dual <= value + 1e-12)
-    np.testing.assert_allclose(p.sum(axis=1), 1.0, atol=1e-12)
+@pytest.mark.parametrize("family", ["kl", "entropy"])
+def test_environment_rows_are_formed_lazily_and_attain_q_robust(family: Family) -> None:
+    """The fast path's p_bar (formed on access) is the exact tilt: in each row's set, attaining Q̲ to within the
+    solver's error bound, and the Bellman record hands the same rows on without forming them in the sweep."""
+    g, pol, V = small_case(seed=4, n_states=30, n_actions=3)
+    R, P, gamma, nu = view_inputs(g, pol)
+    spec = UncertaintySpec(family, 0.3, 0.4)
+    env = environment_worst_case(R, P, gamma, V, spec, fast=True)
+    assert "p_bar" not in env.__dict__  # not formed yet
+    pb = env.p_bar
+    assert pb.shape == P.shape
+    np.testing.assert_allclose(R + gamma * (pb @ V), env.q_robust, rtol=0, atol=1e-11 * (1 + np.ptp(V)))
+    rows = pb.reshape(-1, P.shape[-1])
+    assert np.all(in_set(rows, P.reshape(-1, P.shape[-1]), 0.4, family, atol=1e-9))
+    ref = environment_worst_case(R, P, gamma, V, spec, fast=False)
+    np.testing.assert_allclose(pb, ref.p_bar, rtol=0, atol=1e-8)
+    res = evaluation_operator(R, P, gamma, nu, V, pol[0], spec)
+    assert "p_bar" not in res.__dict__
+    np.testing.assert_allclose(res.q_values, R + gamma * (res.p_bar @ V), rtol=0, atol=1e-11 * (1 + np.ptp(V)))
 
 
 @pytest.mark.parametrize("family", ["kl", "entropy"])
