@@ -611,7 +611,8 @@ def _newton(
         # converged: KL matches the radius, or the step no longer moves the value (β Var |Δu| ≤ 1e-14) while
         # KL is within rounding of r (tiny radii, where log KL is itself only as accurate as the moments)
         ok = finite & (np.abs(g) <= 1e-12)
-        ok |= finite & (b * var * np.abs(step) <= 1e-14) & (np.abs(D - ra) <= 1e-14 + 1e-12 * ra)
+        with np.errstate(invalid="ignore"):
+            ok |= finite & (b * var * np.abs(step) <= 1e-14) & (np.abs(D - ra) <= 1e-14 + 1e-12 * ra)
         ok |= (ua <= _U_FLOOR) & finite & ~below  # KL(β_floor) ≥ r: β below 1e-17 is p = m to rounding
         up = (ua >= u_cap) & below
         un = ua + step
