@@ -129,7 +129,7 @@ Index = NDArray[np.intp]
 Mask = NDArray[np.bool_]
 
 #: Above this many entries (rows × next states) the environment worst case uses the shared-cost (moment) solver.
-FAST_ENV_MIN_ENTRIES = 200_000
+FAST_ENV_MIN_ENTRIES = 10_000  # (measured: the moment solver is faster than worst_case from ~10^4 entries)
 _PROB_ATOL = 1e-9
 
 
@@ -206,7 +206,7 @@ class EnvironmentResult:
         Q̲ = R + γ min_{p ∈ U(P_ab, ρ_env)} p·V (equal to ``q_nominal`` when the source is off).
     q_robust_lower : (S, k, n) float64
         A certified lower bound on Q̲ (from the dual bound); ``q_robust`` is attained by ``p_bar`` (for rows solved
-        from the moments, within ``shared.error``: at most :data:`~are_ref.shared_cost.ACCEPT_RTOL` · range(V)).
+        from the moments, within ``rows.error``: at most :data:`~are_ref.shared_cost.ACCEPT_RTOL` · range(V)).
     rows : (S, k, n, S) float64 or SharedCostResult
         The minimising rows (P when off), or the shared-cost solver's result, from which ``p_bar`` forms them.
     multiplier : (S, k, n) float64

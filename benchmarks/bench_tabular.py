@@ -4,7 +4,9 @@
 0 of the
    same random game (S = 1000, two agents with 5 actions each; ``--quick``: S = 200), printed as ratios: the
    evaluation sweep (x fixed), the optimality sweep from cold (``solve_stage`` then polish) and warm-started
-   from the previous sweep (as inside value / policy iteration). Target: robust at most 20× nominal.
+   from the previous sweep (as inside value / policy iteration). Target: robust at most 20× nominal. The
+   environment part of a sweep (``environment_worst_case``: Q̲ of the 25,000 rows, shared-cost moment solver) is
+   timed on its own, cold and warm-started from the previous multipliers; the rest of a sweep is the stage.
 2. How the cost of ``solve_are`` grows with S (100, 300, 1000, 3000; ``--quick``: 50, 100, 200) and with the
    joint action count (S = 100, A_i = 2, 3, 5, 8), as Markdown tables. The game is a seeded random
    zero-sum game
@@ -22,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from are_ref import UncertaintySpec, games
-from are_ref.bellman import evaluation_operator, nominal_operator, optimality_operator
+from are_ref.bellman import environment_worst_case, evaluation_operator, nominal_operator, optimality_operator
 from are_ref.game import Game
 from benchmarks.common import best_time, environment
 from tabular import solve_are
@@ -61,6 +63,11 @@ def sweep_ratios(n_states: int) -> list[tuple[str, float]]:
     t_rob_warm = best_time(lambda: optimality_operator(R, P, g.gamma, nu, V2, spec, warm=first, check=False),
                            repeat=2)
     t_check = best_time(lambda: nominal_operator(R, P, g.gamma, nu, V))
+    t0 = time.perf_counter()
+    env = environment_worst_case(R, P, g.gamma, V, spec)
+    t_env_cold = time.perf_counter() - t0
+    t_env_warm = best_time(lambda: environment_worst_case(R, P, g.gamma, V2, spec, warm_multiplier=env.multiplier),
+                           repeat=2)
     return [
         ("nominal evaluation sweep", t_nom_eval),
         ("nominal optimality sweep", t_nom_opt),
@@ -68,6 +75,8 @@ def sweep_ratios(n_states: int) -> list[tuple[str, float]]:
         ("robust evaluation sweep, warm", t_rob_eval),
         ("robust optimality sweep, cold", t_rob_cold),
         ("robust optimality sweep, warm", t_rob_warm),
+        ("environment part of a robust sweep, cold (vs optimality)", t_env_cold),
+        ("environment part of a robust sweep, warm (vs optimality)", t_env_warm),
         ("(nominal optimality sweep with input validation)", t_check),
     ]
 
