@@ -442,8 +442,9 @@ def shared_cost_worst_case(
         good = np.isfinite(wl) & (wl > 0)
         beta0[good] = span / wl[good]
     z_cap = _Z_COLD
-    if np.any(np.isfinite(beta0)):
-        z_cap = min(max(1.0, math.ceil(2.0 * 1.25 * 0.5 * float(np.nanmax(beta0))) / 2.0), _Z_MAX)
+    if np.any(good := np.isfinite(beta0)):  # the 99th percentile: a few outlying rows escalate, not all rows
+        z_warm = 0.5 * float(np.quantile(beta0[good], 0.99))
+        z_cap = min(max(1.0, math.ceil(2.0 * 1.25 * z_warm) / 2.0), _Z_MAX)
     L = _order(z_cap)
     T = chebyshev_basis(t, L)
     T[:, 0] = cs > 0.0  # column 0 carries the mass off the argmin (exactly 0 iff the row is constant)

@@ -278,3 +278,21 @@ def test_bad_inputs_are_rejected_with_a_named_problem() -> None:
         scaled_bessel(np.array([-1.0]), 3)
     with pytest.raises(ValueError, match="t:"):
         chebyshev_basis(np.array([2.0]), 3)
+
+
+def test_entropy_rows_near_the_corner_escalate_with_a_shared_base() -> None:
+    """Entropy rows share the uniform base (no matrix product per row); radii approaching log n need large β:
+    the order escalates and the rows beyond the largest order, or beyond the bound, are solved exactly."""
+    rng = np.random.default_rng(3)
+    n = 40
+    c = np.sort(rng.normal(size=n))
+    nu = rng.dirichlet(np.ones(n), size=8)
+    u = np.full(n, 1.0 / n)
+    target = np.log(n) * np.array([0.3, 0.5, 0.9, 0.99, 0.999, 0.9999, 1 - 1e-7, 0.97])
+    rho = np.maximum(target - kl_divergence(nu, u), 0.0)
+    res = shared_cost_worst_case(c, u, np.maximum(rho + kl_divergence(nu, u), 0.0))
+    assert res.order > 26 and np.any(res.method == EXACT) and np.any(res.method == MOMENTS)
+    _check_against_exact(c, nu, rho, "entropy")
+    # a warm start from these multipliers (some very large β) still agrees
+    warm = shared_cost_worst_case(c, u, np.maximum(rho + kl_divergence(nu, u), 0.0), warm_multiplier=res.multiplier)
+    np.testing.assert_allclose(warm.value, res.value, rtol=0, atol=1e-12 * np.ptp(c))
