@@ -103,8 +103,9 @@ from functools import cached_property
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.special import entr
 
-from are_ref.entropy import kl_divergence, shannon_entropy
+from are_ref.entropy import shannon_entropy
 from are_ref.shared_cost import SharedCostResult, shared_cost_worst_case
 from are_ref.spec import UncertaintySpec
 from are_ref.stage import _fast_stage, _polish_corner, solve_stage
@@ -387,7 +388,10 @@ def environment_worst_case(
             base, r = rows, np.full(rows.shape[0], rho_f)
         else:  # H(P_ab) − H(p) ≤ ρ ⇔ KL(p ‖ u) ≤ ρ + KL(P_ab ‖ u): one uniform base shared by every row
             base = np.full(S, 1.0 / S)
-            r = np.maximum(rho_f + kl_divergence(rows, base), 0.0)
+            # KL(P ‖ u) = Σ_j P_j log(S P_j) = −Σ_j entr(S P_j)/S: one pass, exactly 0 at P = u
+            work = np.multiply(rows, float(S))
+            entr(work, out=work)
+            r = np.maximum(rho_f - work.sum(axis=1) / S, 0.0)
         warm = None if warm_multiplier is None else np.asarray(warm_multiplier, dtype=np.float64).reshape(-1)
         sc = shared_cost_worst_case(Vv, base, r, warm_multiplier=warm, check=False)
         if spec.family == "kl":  # P·V from the same matrix product (the first Chebyshev moment)
