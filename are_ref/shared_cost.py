@@ -30,8 +30,10 @@ so
     a_l = (2 - \delta_{l0}) (-1)^l e^{-z} I_l(z), \qquad \mu_{rl} = \sum_j m_{rj} T_l(t_j).
 
 The moments μ = m T (T the n × (L+1) Chebyshev basis at t, shared by all rows) are ONE matrix product per call;
-afterwards each Newton step on β costs O(L) per row instead of O(n) exponentials. The derivatives come from
-(e^{−z}I_l)' = (e^{−z}I_{l−1} + e^{−z}I_{l+1})/2 − e^{−z}I_l. The scaled Bessel values e^{−z}I_l(z) are
+afterwards each Newton step on β costs O(L) per row instead of O(n) exponentials. The derivatives
+−Z' = Σ_j m_j ĉ_j e^{−βĉ_j} and Z'' = Σ_j m_j ĉ_j² e^{−βĉ_j} are the same series in the moments ν, ξ of ĉ m and
+ĉ² m, fixed linear combinations of μ (ĉ T_l = (T_l + (T_{l+1} + T_{|l−1|})/2)/2, exact for l ≤ L − 1 and
+L − 2). The scaled Bessel values e^{−z}I_l(z) are
 computed by Miller's backward recurrence on the ratios I_l/I_{l−1} = z/(2l + z I_{l+1}/I_l), normalised by
 e^{−z}(I_0 + 2 Σ_{l≥1} I_l) = 1 (:func:`scaled_bessel`), which also gives 1 − e^{−z}I_0 without cancellation
 (so log Z and the dual stay accurate at small β).
@@ -42,16 +44,21 @@ I_{l−1} − I_{l+1} = (2l/z) I_l and I_l > 0, I_{l+1}/I_l < z/(2(l+1)), so for
 .. math::
 
     \Big|\sum_{l > L} a_l \mu_{rl}\Big| \le \frac{2 e^{-z} I_{L+1}(z)}{1 - q}\,\mu_{r0}, \qquad
-    \Big|\sum_{l > L} a_l' \mu_{rl}\Big| \le \frac{2 e^{-z} I_L(z)}{1 - z/(2(L+1))}\,\mu_{r0},
+    \Big|\sum_{l \ge L} a_l \nu_{rl}\Big| \le \frac{2 e^{-z} I_L(z)}{1 - z/(2(L+1))}\,\mu_{r0},
 
 and the rounding of the moments and the coefficients is bounded by :data:`MOMENT_EPS` (a multiple of the machine
-epsilon, checked against an elementwise evaluation in the tests) times the size of the summed terms. The solver
+epsilon, checked against an elementwise evaluation in the tests) times the size of the summed terms,
+Σ_l |a_l| (l + 1) (the moments and the coefficients from recurrences lose about one ulp per order). The solver
 computes this bound for every row; a row whose bound on E_p ĉ (relative to span) exceeds :data:`ACCEPT_RTOL`
 (large β, tiny Z: partial supports far above the global minimum, or radii near the corner), or whose Newton
 iteration does not settle, is handed to the exact elementwise solver :func:`~are_ref.worst_case.worst_case`.
 
 The closed forms of :mod:`are_ref.worst_case` are kept: constant costs on the support and radius 0 (p = m),
 radius ≥ −log m(argmin) (p = m restricted to the argmin, λ = 0).
+
+The same product gives each row's nominal value m_r·c = c_lo μ_r0 + span (μ_r0 + μ_r1)/2 (P·V in a sweep), and
+its column 0 is replaced by the indicator of ĉ > 0, whose moment (the mass off the argmin) is exactly 0 iff the row's
+costs are constant on its support; the mass on the argmin is a gather of those columns.
 
 The minimising rows are not formed: :class:`SharedCostResult` holds β per row and :meth:`SharedCostResult.kernel`
 computes p_r = m_r e^{−β_r ĉ}/Z_r exactly, elementwise, when asked.
