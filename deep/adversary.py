@@ -14,11 +14,38 @@ adversary's scores z,
 with (m, r) = (ν, ρ) for the ``kl`` family and (uniform, ρ + log n − H(ν)) for the ``entropy`` family, because
 H(ν) − H(q) ≤ ρ ⇔ KL(q ‖ u) ≤ ρ + log n − H(ν) (the identity :mod:`are_ref.worst_case` uses). KL(q_β ‖ m) is
 continuous and nondecreasing in β (d KL/dβ = β Var_{q_β}(z) ≥ 0), so :func:`kl_ball_tilt` finds β by a monotone search
-(float64, no gradient; a monotone grid search refined seven times) and returns the lower end of the final
+(float64, no gradient; a grid on log β refined eight times, up to the β at which the tilt is the vertex of the top
+scores to float64 precision — far out when the top scores are nearly tied) and returns the lower end of the final
 bracket: **KL(q ‖ m) ≤ r holds for every score vector** (up to the rounding of the returned float32 q, ~1e-7).
 Every point of the ball's boundary is some tilt (q = m e^{log(q/m)}),
-so nothing on the boundary — where a linear worst case lives — is out of reach. Gradients reach the adversary
-through z at the solved β (β itself is treated as a constant), and the set is exact at every step.
+so nothing on the boundary — where a linear worst case lives — is out of reach. The set is exact at every step.
+
+**Gradient.** On the boundary β = β(z) is a function of the scores (KL(q_{β(z)}(z) ‖ m) = r; the tilt is invariant to
+the scale of z), so the gradient of an objective c·q that treats β as a constant (the *fixed-β* gradient
+β q ⊙ (c − q·c)) is biased: its stationary directions are z ∝ −q ⊙ (c − q·c), not the worst case z ∝ −c (measured
+in ``docs/crossval.md``: 15 % of ΔR off on a three-action game). :func:`kl_ball_tilt` differentiates through β by
+the implicit function theorem,
+
+.. math::  \frac{d\beta}{dz} = -\frac{\partial_z \mathrm{KL}(q_\beta(z) \| m)}{\partial_\beta \mathrm{KL}}, \qquad
+           \partial_\beta \mathrm{KL} = \beta \operatorname{Var}_{q_\beta}(z),
+
+written as one Newton step on KL(q_β) = r from the solved β₀ whose value is exactly zero (the forward value is the
+solved tilt). That gradient is the exact gradient of the constrained map z ↦ q(z) — but on **two** categories the
+boundary has two points and q(z) depends only on the sign of z₁ − z₀, so it is zero almost everywhere and an
+adversary could never turn. The returned gradient is therefore the mix
+
+.. math::  (1 - \lambda)\, \nabla_z^{\text{implicit}} + \lambda\, \nabla_z^{\text{fixed-}\beta}, \qquad
+           \lambda = \text{FIXED\_BETA\_SHARE} = 0.05,
+
+which descends toward the exact worst case on n ≥ 3 categories (the fixed-β share moves the direction by at most
+5 % of a step) and is the fixed-β gradient, with the right sign, on two. ``fixed_beta_share=1`` is the fixed-β
+gradient alone, ``0`` the pure implicit one. The fixed-β share is taken at the *tempered* tilt β_g = min(β, 3/span z)
+(t = β·span ≤ 3, a top-to-bottom ratio of at most e³): a tilt near a vertex (t up to 40, e.g. when the vertex of
+the cheapest category is inside the ball, and the whole path with it) has a fixed-β gradient of order e^{−t}, which
+freezes an adversary in whatever vertex it reached even after the costs have changed sign (measured on matching
+pennies, ``docs/crossval.md``); the tempered one still points the scores toward the cheaper categories. (It is
+weighted by q_g/q so that what reaches z is Σ_k ∂f/∂q_k ∂q_g,k/∂z for consumers of q = e^{log q}; categories whose
+q is too small to carry ∂f/∂q_k are left out of it.)
 
 **Gaussian KL balls** (continuous actions and states). For a Gaussian with a fixed diagonal covariance a mean shift
 δ has KL(N(μ + δ, Σ) ‖ N(μ, Σ)) = ½ ‖δ/σ‖², so KL ≤ ρ ⇔ ‖δ/σ‖ ≤ √(2ρ). :func:`gaussian_ball_shift` maps the
@@ -50,12 +77,19 @@ __all__ = [
     "entropy_ball",
     "gaussian_ball_shift",
     "gaussian_shift_kl",
+    "FIXED_BETA_SHARE",
     "kl_ball_tilt",
 ]
 
-_T_MAX = 60.0  # search range for t = β · range(z): e^{-60} ≈ 1e-26, a vertex to float64 precision
-_GRID = 16  # points per refinement round of the monotone search
-_ROUNDS = 7  # resolution of t: _T_MAX / 16^7 ≈ 2e-7
+_T_MAX = 40.0  # the search ends at t · gap = 40 (t = β · range(z)): e^{-40} ≈ 4e-18, a vertex to float64 precision
+_T_LO = 1e-9  # the search starts at t = 1e-9 (KL ≈ t² Var/2 ≤ 1e-18 there); below it, t = 0
+_GRID = 16  # points per refinement round of the monotone search (on log t)
+_ROUNDS = 8  # resolution of log t: log(6e22) / 16^8 ≈ 1.2e-8
+_T_GRAD = 3.0  # the fixed-β share is taken at t ≤ 3 (module docstring: a saturated tilt has no gradient)
+
+FIXED_BETA_SHARE = 0.05
+"""λ of the tilt's gradient (module docstring): the share of the fixed-β gradient mixed into the implicit one, so
+that two-category adversaries (where the implicit gradient vanishes) can still move."""
 
 
 def gaussian_ball_shift(
@@ -110,7 +144,8 @@ def _log_tilt(log_m: torch.Tensor, z: torch.Tensor, beta: torch.Tensor) -> torch
     return torch.log_softmax(log_m + beta.unsqueeze(-1) * z, dim=-1)
 
 
-def kl_ball_tilt(log_base: torch.Tensor, scores: torch.Tensor, radius: torch.Tensor | float) -> torch.Tensor:
+def kl_ball_tilt(log_base: torch.Tensor, scores: torch.Tensor, radius: torch.Tensor | float, *,
+                 fixed_beta_share: float = FIXED_BETA_SHARE) -> torch.Tensor:
     """log q for q ∝ m e^{βz} with the largest β such that KL(q ‖ m) ≤ r (module docstring).
 
     Parameters
@@ -119,6 +154,8 @@ def kl_ball_tilt(log_base: torch.Tensor, scores: torch.Tensor, radius: torch.Ten
         row needs at least one finite entry.
     scores : (..., n) the adversary's scores z (differentiable).
     radius : r ≥ 0, a float or a tensor broadcastable to the batch shape (...,).
+    fixed_beta_share : λ ∈ [0, 1] of the gradient (1 − λ) implicit + λ fixed-β (module docstring); the forward
+        value does not depend on it.
 
     Returns
     -------
@@ -126,6 +163,9 @@ def kl_ball_tilt(log_base: torch.Tensor, scores: torch.Tensor, radius: torch.Ten
     """
     if log_base.shape != scores.shape:
         raise ValueError(f"log_base {tuple(log_base.shape)} and scores {tuple(scores.shape)} must have the same shape")
+    lam = float(fixed_beta_share)
+    if not 0.0 <= lam <= 1.0:
+        raise ValueError(f"fixed_beta_share must be in [0, 1], got {fixed_beta_share!r}")
     supp = torch.isfinite(log_base)
     with torch.no_grad():
         lm = torch.log_softmax(log_base.detach().double(), dim=-1)  # normalised base
@@ -145,22 +185,63 @@ def kl_ball_tilt(log_base: torch.Tensor, scores: torch.Tensor, radius: torch.Ten
             q = torch.exp(a - log_z.unsqueeze(-1))
             return (t * (q * zs).sum(dim=-1) - log_z).clamp_min(0.0)
 
-        # monotone search: KL(t) is nondecreasing, so keep the largest grid point with KL <= r, refine around it
-        lo = torch.zeros_like(r)
-        width = torch.full_like(r, _T_MAX)
+        # the path ends at the vertex of the top scores once t·gap ≫ 1, gap the distance from the top to the next
+        # lower score (relative to the span): search t ∈ [T_LO, 40 / gap] on a log grid (nearly tied top scores
+        # need t far above 40), keeping the largest grid point with KL ≤ r (KL is nondecreasing in t)
+        below = supp & (zs < -1e-12)
+        second = torch.where(below, zs, torch.full_like(zs, -2.0)).amax(dim=-1)
+        gap = torch.where(second > -1.5, -second, torch.ones_like(second)).clamp_min(1e-12)
+        t_hi = _T_MAX / gap
+        log_lo = torch.full_like(r, math.log(_T_LO))
+        width = torch.log(t_hi) - log_lo
         frac = torch.linspace(0.0, 1.0, _GRID + 1, dtype=torch.float64, device=lm.device)[1:]
         frac = frac.view(-1, *([1] * r.dim()))
+        start_ok = kl_at(torch.full_like(r, _T_LO)) <= r
         for _ in range(_ROUNDS):
-            ts = lo.unsqueeze(0) + frac * width.unsqueeze(0)  # (G, ...)
-            ok = kl_at(ts) <= r.unsqueeze(0)
+            us = log_lo.unsqueeze(0) + frac * width.unsqueeze(0)  # (G, ...)
+            ok = kl_at(torch.exp(us)) <= r.unsqueeze(0)
             count = ok.sum(dim=0).to(torch.float64)  # ok is a prefix of the grid (monotone)
-            lo = lo + count / _GRID * width
+            log_lo = log_lo + count / _GRID * width
             width = width / _GRID
+        top = kl_at(t_hi) <= r  # the whole path is inside the ball: β is not set by the constraint, t = t_hi
+        lo = torch.where(start_ok, torch.exp(torch.minimum(log_lo, torch.log(t_hi))), torch.zeros_like(r))
         t = torch.where(const | (r <= 0), torch.zeros_like(lo), lo)
-        beta = (t / span).to(scores.dtype)
+        beta0 = t / span
+        q0 = torch.exp(_log_tilt(lm, zd, beta0))
+        mean0 = (q0 * zd).sum(dim=-1, keepdim=True)
+        slope = beta0 * (q0 * (zd - mean0) ** 2).sum(dim=-1)  # ∂_β KL = β Var_q(z)
+        active = (beta0 > 0) & ~top & (slope > 1e-12)
     lm_s = log_base.to(scores.dtype)
     z = torch.where(supp, scores, torch.zeros_like(scores))
-    return _log_tilt(lm_s, z, beta)
+    value = _log_tilt(lm_s, z, beta0.to(scores.dtype))
+    if not torch.is_grad_enabled() or not scores.requires_grad:
+        return value
+    # zero-valued terms that carry the gradient: (1 − λ) implicit + λ fixed-β (at the tempered β_g)
+    beta_g = torch.minimum(beta0, _T_GRAD / span).to(scores.dtype)
+    # Consumers read q = e^{log q}, so the upstream gradient at log q_k is q_k ∂f/∂q_k: weighting the tempered term
+    # by q_g/q passes on Σ_k ∂f/∂q_k ∂q_g,k/∂z. Categories where q_k is too small to carry ∂f/∂q_k (below e^{−60}
+    # q_g,k, or near the dtype's underflow) are left out of the tempered tilt (renormalised over the rest), so that
+    # its mean-subtraction stays balanced.
+    with torch.no_grad():
+        full = _log_tilt(lm_s, z, beta_g)
+        floor = math.log(torch.finfo(scores.dtype).tiny) + 20.0
+        known = supp & (value - full >= -60.0) & (value >= floor)
+        ratio = torch.where(known, torch.exp(torch.clamp(full - value, max=60.0)), torch.zeros_like(value))
+    lm_k = torch.where(known, lm_s, torch.full_like(lm_s, -math.inf))
+    fixed = torch.where(known, _log_tilt(lm_k, torch.where(known, z, torch.zeros_like(z)), beta_g),
+                        torch.zeros_like(value))
+    out = value.detach() + lam * ratio * (fixed - fixed.detach())
+    if lam < 1.0:
+        # implicit: β(z) = β₀ − (KL(q_β₀(z)) − KL.detach()) / ∂_β KL is β₀ in value, dβ/dz = −∂_z KL / ∂_β KL
+        zd64 = z.double()
+        a = lm + beta0.unsqueeze(-1) * zd64
+        log_norm = torch.logsumexp(a, dim=-1)
+        kl = beta0 * (torch.exp(a - log_norm.unsqueeze(-1)) * zd64).sum(dim=-1) - log_norm
+        safe = torch.where(active, slope, torch.ones_like(slope))
+        step = torch.where(active, (kl - kl.detach()) / safe, torch.zeros_like(kl))
+        implicit = _log_tilt(lm_s, z, (beta0 - step).to(scores.dtype))
+        out = out + (1.0 - lam) * (implicit - implicit.detach())
+    return out
 
 
 class NatureNets(nn.Module):

@@ -41,6 +41,7 @@ EOM — the interaction source off (environment only); IOM — the environment s
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -72,6 +73,12 @@ class AREACConfig(RobustConfig):
     adversary_solver: str = "learned"
     """"learned" (Alg. 1's adversary networks) or "exact" (finite games: :func:`are_ref.worst_case` on the
     critic, no adversary networks)."""
+    score_penalty: float = 0.0
+    """μ ≥ 0: nature's discrete losses get + μ · mean_k (z_k − z̄)² of its tilt scores z (over the categories that
+    exist). The tilt is invariant to the scale of z, so this changes no perturbation and no fixed point; it keeps
+    the scores at O(1), where a two-category adversary can turn within a few steps (without it the fixed-β share
+    of the tilt's gradient grows ‖z‖ for as long as one side is the worst case, and the time to turn grows with
+    it). 0 = Eq. 18–19 as written."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -81,6 +88,7 @@ class AREACConfig(RobustConfig):
             raise ValueError("ARE-AC needs at least one uncertainty source (interaction or environment)")
         if self.joint_adversary and self.condition_on_delta:
             raise ValueError("the joint adversary (GUM) is not conditioned on δ: set condition_on_delta=False")
+        _positive_or_zero("score_penalty", self.score_penalty)
 
 
 VARIANTS: dict[str, dict[str, Any]] = {
@@ -289,10 +297,13 @@ class AREAC(MultiAgentLearner):
     def _nature_losses(self, batch: TensorBatch) -> dict[str, float]:
         """Eq. 18 (interaction) then Eq. 19 (environment): nature minimises agent i's robust value."""
         assert self.nature is not None
+        nature = self.nature
         crit = self.adv_critic
         n = self.n
         xs = batch.state.unsqueeze(0).expand(n, *batch.state.shape)
         out: dict[str, float] = {}
+        cfg = self.config
+        assert isinstance(cfg, AREACConfig)
         with torch.no_grad():
             play = self.nominal_play(self.actor, batch.obs)
 
@@ -301,6 +312,9 @@ class AREAC(MultiAgentLearner):
                 assert play.logp is not None and play.log_nominal is not None
                 log_q, delta = self.interaction_perturbation(xs, play, batch.obs)
                 surrogate = self.discrete_value(crit, xs, play.logp, log_q)[1]
+                if cfg.score_penalty > 0:
+                    scores = nature.interaction(xs, play.flat.unsqueeze(0).expand(n, *play.flat.shape))
+                    surrogate = surrogate + cfg.score_penalty * _centred_square(scores, self._oth_valid.unsqueeze(1))
                 per = surrogate.mean(dim=1)
                 divergence = _categorical_kl(log_q.detach(), play.log_nominal)
             else:
@@ -325,7 +339,11 @@ class AREAC(MultiAgentLearner):
                 if self.finite:
                     v = self.state_values(crit, self.actor_target)
                     p_bar = self.next_state_tilt(raw, batch.row)
-                    per = (p_bar * v.unsqueeze(1)).sum(dim=-1).mean(dim=1)
+                    per_row = (p_bar * v.unsqueeze(1)).sum(dim=-1)
+                    if cfg.score_penalty > 0:
+                        on_row = (batch.row > 0).unsqueeze(0).expand(n, *batch.row.shape)
+                        per_row = per_row + cfg.score_penalty * _centred_square(raw[..., : self.S], on_row)
+                    per = per_row.mean(dim=1)
                     divergence = _categorical_kl(p_bar.detach().clamp_min(1e-45).log(),
                                                  batch.row.clamp_min(1e-45).log())
                 else:
@@ -422,6 +440,19 @@ class AREAC(MultiAgentLearner):
             metrics |= self._nature_losses(batch)  # also logs sets/* (nature's divergence from the centres)
         metrics |= self.model_step(batch)
         return metrics
+
+
+def _centred_square(z: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """mean_k (z_k − z̄)² over the ``valid`` entries of the last axis (z̄ their mean): the scale of tilt scores."""
+    w = valid.to(z.dtype)
+    count = w.sum(dim=-1).clamp_min(1.0)
+    mean = (z * w).sum(dim=-1, keepdim=True) / count.unsqueeze(-1)
+    return (((z - mean) ** 2) * w).sum(dim=-1) / count
+
+
+def _positive_or_zero(name: str, value: float) -> None:
+    if isinstance(value, bool) or not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+        raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
 
 
 def _categorical_kl(log_q: torch.Tensor, log_m: torch.Tensor) -> torch.Tensor:

@@ -25,16 +25,17 @@ fixed point they target is the ``rectangular`` one of ``shared/design/formulatio
    (:func:`deep.train.run_episode` on a :class:`~deep.envs.tabular.TabularEnv`); its ``tabular_policy`` is certified
    by :func:`tabular.robust_exploitability` under the spec of the learner (ARE-AC/GUM: both sources, EOM:
    interaction off, IOM: environment off; baselines: ARE-AC's spec). The bound 0.05 ΔR is asserted for ARE-AC on
-   games with a unique ARE; the baselines are reported beside it.
+   the games with a unique ARE (:data:`E2E_GAMES`, at γ = :data:`E2E_GAMMA`, ρ = :data:`E2E_RHO`, kl), on the
+   *last* policy (no averaging), with the two-timescale config :data:`E2E_OVERRIDES` — nature's scores kept at
+   O(1) by ``score_penalty`` — and :data:`E2E_EPISODES` episodes; the baselines are reported beside it.
 
 Why these tolerances: the sets are exact by construction (:mod:`deep.adversary`), so the adversary error is pure
 optimisation error of a small network on a handful of inputs (1 %); the critic adds function approximation of a
 fixed point whose values scale as ΔR/(1 − γ), hence 2 %; a learned equilibrium adds the actor's dynamics, 5 %.
 
-Two workarounds, both local to this module and both switchable (``docs/crossval.md`` has the measurements): the
-adversaries are trained with :func:`implicit_kl_tilt`'s gradient (``gradient="implicit"``; ``"as_is"`` runs
-:func:`deep.adversary.kl_ball_tilt` unchanged, whose fixed-β gradient is biased on three or more categories), and
-checks 1–2 use the exact H(ν_i) for the entropy family instead of the Eq. 27 Monte Carlo estimate.
+One workaround, local to this module: checks 1–2 use the exact H(ν_i) for the entropy family instead of the
+Eq. 27 Monte Carlo estimate (``docs/crossval.md``, finding 2). The adversaries' gradient is
+:func:`deep.adversary.kl_ball_tilt`'s own (implicit through β, with a small fixed-β share).
 
 :func:`run_crossval` runs the suite and returns one :class:`CrossvalRecord` per (game, family, learner);
 :mod:`deep.crossval_cli` is the command line (``are-ref crossval``). ``docs/crossval.md`` has the measured numbers.
@@ -42,12 +43,12 @@ checks 1–2 use the exact H(ν_i) for the entropy family instead of the Eq. 27 
 
 from __future__ import annotations
 
-import contextlib
+import dataclasses
 import json
 import math
 import os
 import tempfile
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -56,9 +57,8 @@ import numpy as np
 import torch
 from torch import nn
 
-import deep.learner as _learner_module
 from are_ref import Game, UncertaintySpec, games, worst_case
-from deep.adversary import kl_ball_tilt
+from deep.algorithms import LEARNERS as LEARNER_CLASSES
 from deep.algorithms import make_learner
 from deep.are_ac import AREAC
 from deep.common import soft_update
@@ -72,12 +72,16 @@ __all__ = [
     "CheckResult",
     "CrossvalRecord",
     "DEFAULT_GAMES",
+    "E2E_EPISODES",
+    "E2E_GAMES",
+    "E2E_GAMMA",
+    "E2E_OVERRIDES",
+    "E2E_RHO",
+    "QUICK_E2E_EPISODES",
     "EXPLOITABILITY_TOL",
     "LEARNERS",
     "ROBUST_LEARNERS",
     "TableCritic",
-    "adversary_gradient",
-    "implicit_kl_tilt",
     "TablePolicy",
     "TrainCurve",
     "check_adversaries",
@@ -109,13 +113,39 @@ RHO = 0.1
 
 _GAME_PARAMS: dict[str, dict[str, Any]] = {"pursuit": {"width": 2, "height": 2}, "random": {"n_states": 4}}
 
+E2E_GAMES = ("matching_pennies", "biased_rps")
+"""Check 3's games with a unique ARE (at :data:`E2E_GAMMA`, :data:`E2E_RHO`, kl): every converged run of
+:func:`tabular.solve_are` (minimax, best-response dynamics, homotopy from priors 0, 2, 3) returns the same policy —
+uniform, and (1/16, 10/16, 5/16) for both players (``docs/crossval.md``)."""
+E2E_GAMMA = 0.5
+"""Check 3's discount: the bound is a fraction of ΔR while values scale as ΔR/(1 − γ), so γ = 0.5 asks for the
+policy's values to 2.5 % of their scale (γ = 0.9 would ask for 0.25 %)."""
+E2E_RHO = 0.5
+"""Check 3's radius of both sources (Appendix B.2's "mid" level)."""
+E2E_EPISODES = 250
+"""Check 3's budget: episodes of :data:`E2E_EPISODE_LENGTH` steps (≈ 30 s of one core per run)."""
+E2E_EPISODE_LENGTH = 20
+QUICK_E2E_EPISODES = 100
+"""``--quick`` (``make demo``): check 3 on 100 episodes (≈ 12 s of one core per learner)."""
+E2E_OVERRIDES: dict[str, Any] = {
+    "discrete_actor_gradient": "expected", "actor_lr": 2e-4, "critic_lr": 3e-3, "adversary_lr": 3e-3, "tau": 0.05,
+    "update_every": 5, "learning_starts": 64, "epsilon_decay": 300.0, "score_penalty": 0.1, "policy_average": 0.01,
+}
+"""Check 3's config, for every learner (fields a learner does not have are skipped: ``adversary_lr`` for MADDPG and
+M3DDPG, ``score_penalty`` for all but ARE-AC and its ablations). The two-timescale choice: the actor at 2e-4, the
+critic and nature at 3e-3, one update round every 5 steps; nature's scores kept at O(1) by ``score_penalty``
+(:class:`deep.are_ac.AREACConfig`) so that a two-action adversary turns as soon as the actor crosses the
+equilibrium (``docs/crossval.md``: without it ARE-AC cycles on matching pennies at ≈ 0.2–0.35 ΔR)."""
+
 
 # ----------------------------------------------------------------------------------------------------------------
 # games, specs
 
 
-def make_game(name: str) -> Game:
-    """A suite game by name: a built-in (pursuit at width = height = 2), or ``random:SEED[:S[:A]]``."""
+def make_game(name: str, gamma: float | None = None) -> Game:
+    """A suite game by name: a built-in (pursuit at width = height = 2), or ``random:SEED[:S[:A]]``; ``gamma``
+    overrides the game's default discount."""
+    disc: dict[str, Any] = {} if gamma is None else {"gamma": float(gamma)}
     if name.startswith("random:"):
         parts = [int(p) for p in name.split(":")[1:]]
         seed = parts[0]
@@ -123,8 +153,8 @@ def make_game(name: str) -> Game:
         n_actions = parts[2] if len(parts) > 2 else 2
         if not (1 <= n_states <= 6 and 1 <= n_actions <= 3):
             raise ValueError(f"{name}: the suite keeps random games small (S <= 6, <= 3 actions)")
-        return games.make("random", n_states=n_states, n_actions=n_actions, seed=seed)
-    return games.make(name, **_GAME_PARAMS.get(name, {}))
+        return games.make("random", n_states=n_states, n_actions=n_actions, seed=seed, **disc)
+    return games.make(name, **_GAME_PARAMS.get(name, {}), **disc)
 
 
 def reward_range(game: Game) -> float:
@@ -140,63 +170,6 @@ def spec_for(learner: str, family: str, rho: float = RHO) -> UncertaintySpec:
     rho_int: float | None = None if learner == "eom" else rho
     rho_env: float | None = None if learner == "iom" else rho
     return UncertaintySpec(family=family, rho_int=rho_int, rho_env=rho_env, structure="rectangular")  # type: ignore[arg-type]
-
-
-# ----------------------------------------------------------------------------------------------------------------
-# the adversary gradient (workaround, see the module docstring)
-
-
-def implicit_kl_tilt(log_base: torch.Tensor, scores: torch.Tensor, radius: torch.Tensor | float,
-                     mix: float = 0.05) -> torch.Tensor:
-    r""":func:`deep.adversary.kl_ball_tilt` with the gradient of the *constrained* objective.
-
-    The forward value is the same tilt q ∝ m e^{β z} on the boundary KL(q ‖ m) = r. ``kl_ball_tilt`` treats β as a
-    constant, but β = β(z) (the tilt is invariant to the scale of z), so its gradient misses ∂β/∂z and its
-    stationary directions are not the worst case (measured: 15–30 % of ΔR off on a 3-action game; exact on
-    2 categories, where only the sign of z matters). One Newton step on KL(q_β) = r from the solved β₀, with β₀
-    held fixed,
-
-    .. math::  \beta = \beta_0 - \frac{\mathrm{KL}(q_{\beta_0}(z)) - r}{\beta_0 \operatorname{Var}_{q}(z)},
-
-    leaves the value unchanged (KL = r at β₀) and gives dβ/dz = −∂_z KL / ∂_β KL, the implicit-function gradient.
-    """
-    log_q0 = kl_ball_tilt(log_base, scores, radius)
-    supp = torch.isfinite(log_base)
-    lm = torch.log_softmax(log_base.double(), dim=-1)
-    z = torch.where(supp, scores.double(), torch.zeros_like(lm))
-    with torch.no_grad():  # recover the solved β₀ from log q₀ − log m = β₀ z − log Z (least squares on the support)
-        d = torch.where(supp, log_q0.double() - lm, torch.zeros_like(lm))
-        cnt = supp.sum(-1, keepdim=True).double()
-        zc = torch.where(supp, z - (z * supp).sum(-1, keepdim=True) / cnt, torch.zeros_like(z))
-        dc = torch.where(supp, d - (d * supp).sum(-1, keepdim=True) / cnt, torch.zeros_like(d))
-        beta0 = (zc * dc).sum(-1) / (zc * zc).sum(-1).clamp_min(1e-300)
-        q0 = log_q0.double().exp()
-        mean = (q0 * z).sum(-1, keepdim=True)
-        slope = beta0 * (q0 * (z - mean) ** 2).sum(-1)
-        active = (beta0 > 0) & (slope > 1e-12)
-    a = lm + beta0.unsqueeze(-1) * z
-    logz = torch.logsumexp(a, dim=-1)
-    kl = beta0 * (torch.exp(a - logz.unsqueeze(-1)) * z).sum(-1) - logz
-    # zero in the forward pass (the value is exactly kl_ball_tilt's, inside the set); gradient −∂_z KL / ∂_β KL
-    step = (1.0 - mix) * torch.where(active, (kl - kl.detach()) / torch.where(active, slope, torch.ones_like(slope)),
-                       torch.zeros_like(kl))
-    beta = beta0 - step
-    return torch.log_softmax(log_base.to(scores.dtype) + (beta.unsqueeze(-1) * z).to(scores.dtype), dim=-1)
-
-
-@contextlib.contextmanager
-def adversary_gradient(kind: str) -> Iterator[None]:
-    """``"implicit"``: the learners' categorical tilts use :func:`implicit_kl_tilt` inside the block (the
-    workaround); ``"as_is"``: :func:`deep.adversary.kl_ball_tilt` unchanged."""
-    if kind not in ("implicit", "as_is"):
-        raise ValueError(f"adversary gradient must be 'implicit' or 'as_is', got {kind!r}")
-    original = _learner_module.kl_ball_tilt
-    if kind == "implicit":
-        _learner_module.kl_ball_tilt = implicit_kl_tilt
-    try:
-        yield
-    finally:
-        _learner_module.kl_ball_tilt = original
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -413,10 +386,11 @@ def check_adversaries(
     lr: float = 1e-2,
     seed: int = 0,
     sabotage: str | None = None,
-    gradient: str = "implicit",
+    extra: dict[str, Any] | None = None,
 ) -> CheckResult:
     """Check 1 (module docstring): the learner's adversaries, trained on the fixed table ``q`` (N, S, A_1, …, A_N)
     with the fixed ``policy``, reach the exact worst case within :data:`ADVERSARY_TOL` · ΔR (ΔR of the game).
+    ``extra``: further config overrides of the learner.
 
     ``sabotage="wrong_sign"`` trains every adversary in the wrong direction (the check must then fail)."""
     if learner not in ROBUST_LEARNERS:
@@ -425,7 +399,7 @@ def check_adversaries(
         raise ValueError(f"unknown sabotage {sabotage!r}")
     torch.manual_seed(seed)
     agent = _robust_learner(learner, game, family, rho, seed,
-                            {"adversary_critic": False, "adversary_lr": lr, "grad_clip": None})
+                            {"adversary_critic": False, "adversary_lr": lr, "grad_clip": None, **(extra or {})})
     _install_policy(agent, policy)
     table = TableCritic(q, game.action_counts)
     agent.critic = agent.critic_target = agent.adv_critic = agent.adv_critic_target = table  # type: ignore[assignment]
@@ -438,12 +412,11 @@ def check_adversaries(
     curve: list[float] = []
     every = max(steps // 10, 1)
     detail: dict[str, float] = {}
-    with adversary_gradient(gradient):
-        for k in range(steps):
-            agent._nature_losses(_fresh(batch))
-            if (k + 1) % every == 0 or k == steps - 1:
-                detail = _adversary_errors(agent, game, q, policy, spec, batch)
-                curve.append(max(detail.values()))
+    for k in range(steps):
+        agent._nature_losses(_fresh(batch))
+        if (k + 1) % every == 0 or k == steps - 1:
+            detail = _adversary_errors(agent, game, q, policy, spec, batch)
+            curve.append(max(detail.values()))
     return CheckResult("adversaries", max(detail.values()), tol, detail, tuple(curve))
 
 
@@ -494,7 +467,6 @@ def check_critic(
     inner: int = 15,
     seed: int = 0,
     sabotage: str | None = None,
-    gradient: str = "implicit",
 ) -> CheckResult:
     """Check 2 (module docstring): with ``policy`` fixed, the learner's critic trained by its robust target and its
     adversaries (full sweeps, Polyak targets) matches :func:`exact_robust_q` within :data:`CRITIC_TOL` · ΔR.
@@ -517,12 +489,11 @@ def check_critic(
     curve: list[float] = []
     err = math.inf
     _exact_interaction_entropy(agent)
-    with adversary_gradient(gradient):
-        for k in range(steps):
-            _critic_round(agent, batch, sabotage, inner)
-            if (k + 1) % every == 0 or k == steps - 1:
-                err = _critic_error(agent, batch, ref)
-                curve.append(err)
+    for k in range(steps):
+        _critic_round(agent, batch, sabotage, inner)
+        if (k + 1) % every == 0 or k == steps - 1:
+            err = _critic_error(agent, batch, ref)
+            curve.append(err)
     return CheckResult("critic", err, tol, {"critic": err}, tuple(curve))
 
 
@@ -558,14 +529,20 @@ def _critic_error(agent: MultiAgentLearner, batch: TensorBatch, ref: np.ndarray)
 
 @dataclass(frozen=True)
 class TrainCurve:
-    """A learner trained from scratch: robust exploitability and agent 0's robust value at s₀-weighted μ₀ along
-    training, the final tabular policy and its certificate."""
+    """A learner trained from scratch: robust exploitability and agent 0's μ₀-weighted robust value of the
+    certified policy along training, the final certified policy and its certificate.
+
+    The certified policy is the learner's ``tabular_policy(env, averaged=True)`` when its config has
+    ``policy_average`` (the moving average of the iterates), else the current actor's. ``last_exploitability`` is
+    always the current actor's (the last iterate), so both are on record."""
 
     episodes: tuple[int, ...]
     exploitability: tuple[float, ...]
     value: tuple[float, ...]
     policy: tuple[np.ndarray, ...]
     final_exploitability: float
+    last_exploitability: tuple[float, ...] = ()
+    averaged: bool = False
 
 
 def _mu_value(game: Game, policy: Sequence[np.ndarray], spec: UncertaintySpec) -> float:
@@ -577,42 +554,53 @@ def train_end_to_end(
     *,
     learner: str = "are_ac",
     family: str = "kl",
-    rho: float = RHO,
-    episodes: int = 120,
-    episode_length: int = 20,
+    rho: float = E2E_RHO,
+    episodes: int = E2E_EPISODES,
+    episode_length: int = E2E_EPISODE_LENGTH,
     evals: int = 6,
     seed: int = 0,
     extra: dict[str, Any] | None = None,
-    gradient: str = "implicit",
+    sabotage: str | None = None,
 ) -> TrainCurve:
-    """Check 3: train ``learner`` from scratch by Alg. 1's loop (:func:`deep.train.run_episode`) and certify its
-    ``tabular_policy`` with :func:`tabular.robust_exploitability` under :func:`spec_for` (``evals`` points)."""
+    """Check 3: train ``learner`` from scratch by Alg. 1's loop (:func:`deep.train.run_episode`) with
+    :data:`E2E_OVERRIDES` (then ``extra``) and certify its ``tabular_policy`` with
+    :func:`tabular.robust_exploitability` under :func:`spec_for` (``evals`` points along training; the last is the
+    final policy). ``sabotage="wrong_sign"`` (robust learners): nature ascends its objective (the bound must
+    then fail)."""
     from deep.train import run_episode
 
+    if learner not in LEARNERS:
+        raise ValueError(f"unknown learner {learner!r}: expected one of {', '.join(LEARNERS)}")
+    if sabotage not in (None, "wrong_sign"):
+        raise ValueError(f"unknown sabotage {sabotage!r}")
+    if sabotage is not None and learner not in ROBUST_LEARNERS:
+        raise ValueError(f"sabotage needs a learner with ARE adversaries, not {learner!r}")
     torch.manual_seed(seed)
-    over = {"discrete_actor_gradient": "expected", "actor_lr": 3e-3, "critic_lr": 3e-3, "tau": 0.05,
-            "adversary_lr": 3e-3, "update_every": 5, "learning_starts": 64, "epsilon_decay": 300.0,
-            **(extra or {})}
-    if learner not in ROBUST_LEARNERS and learner != "rmaddpg":
-        over = {k: v for k, v in over.items() if k != "adversary_lr"}
+    fields = {f.name for f in dataclasses.fields(LEARNER_CLASSES[learner].config_class)}
+    over = {k: v for k, v in E2E_OVERRIDES.items() if k in fields} | (extra or {})
     agent, _ = _learner(learner, game, family, rho, seed, over)
+    if sabotage == "wrong_sign":
+        _sabotage_sign(agent)
     env = TabularEnv(game, episode_length=episode_length)
     spec = spec_for(learner, family, rho)
+    averaged = agent.config.policy_average is not None
     every = max(episodes // evals, 1)
     eps_l: list[int] = []
     expl: list[float] = []
+    last: list[float] = []
     vals: list[float] = []
-    with adversary_gradient(gradient):
-        for ep in range(episodes):
-            agent.begin_episode(ep)
-            run_episode(env, agent, seed=seed * 100_003 + ep, explore=True)
-            if (ep + 1) % every == 0 or ep == episodes - 1:
-                pol = agent.tabular_policy(env)
-                eps_l.append(ep + 1)
-                expl.append(float(robust_exploitability(game, pol, spec).total))
-                vals.append(_mu_value(game, pol, spec))
-    pol = agent.tabular_policy(env)
-    return TrainCurve(tuple(eps_l), tuple(expl), tuple(vals), tuple(pol), expl[-1])
+    pol: list[np.ndarray] = []
+    for ep in range(episodes):
+        agent.begin_episode(ep)
+        run_episode(env, agent, seed=seed * 100_003 + ep, explore=True)
+        if (ep + 1) % every == 0 or ep == episodes - 1:
+            current = agent.tabular_policy(env)
+            pol = agent.tabular_policy(env, averaged=True) if averaged and agent.updates else current
+            eps_l.append(ep + 1)
+            expl.append(float(robust_exploitability(game, pol, spec).total))
+            last.append(float(robust_exploitability(game, current, spec).total) if pol is not current else expl[-1])
+            vals.append(_mu_value(game, pol, spec))
+    return TrainCurve(tuple(eps_l), tuple(expl), tuple(vals), tuple(pol), expl[-1], tuple(last), averaged)
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -716,7 +704,8 @@ def run_crossval(
     progress: bool = False,
     entries: list[SuiteEntry] | None = None,
 ) -> list[CrossvalRecord]:
-    """Run the suite: for every (game, family, learner), checks 1–2 (robust learners) and check 3, the learned
+    """Run the suite: for every (game, family, learner), checks 1–2 (robust learners, ρ = :data:`RHO`, the game's
+    own γ) and check 3 (γ = :data:`E2E_GAMMA`, ρ = :data:`E2E_RHO`, :data:`E2E_EPISODES` episodes), the learned
     policy saved under ``out_dir``. ``quick`` shrinks the budgets (``make demo``). ``entries``, if given, receives
     the full :class:`SuiteEntry` of each record (for the report)."""
     from tqdm import tqdm
@@ -726,7 +715,7 @@ def run_crossval(
             raise ValueError(f"unknown learner {lr!r}: expected one of {', '.join(LEARNERS)}")
     out = Path(out_dir)
     adv_steps, critic_steps = (100, 40) if quick else (300, 120)
-    e2e: dict[str, Any] = {"episodes": 30, "episode_length": 20} if quick else {"episodes": 150, "episode_length": 20}
+    episodes = QUICK_E2E_EPISODES if quick else E2E_EPISODES
     jobs = [(g, f, lr) for g in games for f in families for lr in learners]
     records: list[CrossvalRecord] = []
     rng = np.random.default_rng(seed)
@@ -735,16 +724,17 @@ def run_crossval(
     for gname, family, lname in bar:
         bar.set_postfix(game=gname, family=family, learner=lname)
         game = make_game(gname)
-        spec = spec_for(lname, family)
         checks: list[CheckResult] = []
         if lname in ROBUST_LEARNERS:
             q, pol = _random_table(game, rng)
             checks.append(check_adversaries(game, q, pol, learner=lname, family=family, steps=adv_steps, seed=seed))
             checks.append(check_critic(game, pol, learner=lname, family=family, steps=critic_steps, seed=seed))
-        curve = train_end_to_end(game, learner=lname, family=family, seed=seed, **e2e)
-        key = (gname, family, spec.label())
+        e2e_game = make_game(gname, gamma=E2E_GAMMA)
+        e2e_spec = spec_for(lname, family, E2E_RHO)
+        curve = train_end_to_end(e2e_game, learner=lname, family=family, rho=E2E_RHO, seed=seed, episodes=episodes)
+        key = (gname, family, e2e_spec.label())
         if key not in refs:
-            refs[key] = _reference_value(game, spec)
+            refs[key] = _reference_value(e2e_game, e2e_spec)
         safe = gname.replace(":", "-")
         path = write_policy_npz(curve.policy, out / "policies" / f"{safe}__{family}__{lname}.npz")
         rec = CrossvalRecord(

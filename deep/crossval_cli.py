@@ -23,7 +23,8 @@ from typing import Any
 __all__ = ["QUICK_GAMES", "add_crossval_parser", "format_table", "run_crossval_cmd", "write_report"]
 
 QUICK_GAMES = ("matching_pennies",)
-"""The ``--quick`` suite (``make demo``): one game, the kl family, ARE-AC and MADDPG, small budgets."""
+"""The ``--quick`` suite (``make demo``): one game, the kl family, ARE-AC and MADDPG, small budgets (check 3 on
+:data:`deep.crossval.QUICK_E2E_EPISODES` episodes)."""
 
 
 def add_crossval_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -94,11 +95,22 @@ def _plot(entry: Any, path: Path) -> None:
 
 def write_report(entries: Sequence[Any], out: Path) -> Path:
     """``out/report.md``: the table, the per-check errors, and one learning-curve figure per record."""
-    from deep.crossval import ADVERSARY_TOL, CRITIC_TOL, EXPLOITABILITY_TOL, atomic_write_text
+    from deep.crossval import (
+        ADVERSARY_TOL,
+        CRITIC_TOL,
+        E2E_GAMES,
+        E2E_GAMMA,
+        E2E_RHO,
+        EXPLOITABILITY_TOL,
+        RHO,
+        atomic_write_text,
+    )
 
     lines = ["# Cross-validation: deep learners against the exact tabular ARE", "",
-             f"Tolerances (fractions of the reward range ΔR): adversaries {ADVERSARY_TOL}, critic {CRITIC_TOL}, "
-             f"ARE-AC exploitability {EXPLOITABILITY_TOL} (games with a unique ARE).", "", "```",
+             f"Tolerances (fractions of the reward range ΔR): adversaries {ADVERSARY_TOL}, critic {CRITIC_TOL} "
+             f"(ρ = {RHO}, the game's γ); ARE-AC exploitability {EXPLOITABILITY_TOL} on the games with a unique ARE "
+             f"({', '.join(E2E_GAMES)}; kl), check 3 at γ = {E2E_GAMMA}, ρ = {E2E_RHO}. The table's exploitability "
+             "and tabular value are check 3's.", "", "```",
              format_table(entries), "```", "", "## Checks", "",
              "| game | family | learner | check | error/ΔR | tolerance/ΔR | pass |", "|-|-|-|-|-|-|-|"]
     for e in entries:
@@ -120,7 +132,8 @@ def write_report(entries: Sequence[Any], out: Path) -> Path:
 
 def run_crossval_cmd(args: argparse.Namespace) -> int:
     """Run the suite as the arguments say; print the table; write the report (and the JSON). Returns 0, or 1 when
-    a check of ARE-AC fails its tolerance."""
+    a check of ARE-AC fails its tolerance (checks 1–2 everywhere; check 3 on :data:`deep.crossval.E2E_GAMES`
+    with the kl family)."""
     import torch
 
     from deep.crossval import DEFAULT_GAMES, LEARNERS, atomic_write_text, records_json, run_crossval
@@ -144,5 +157,16 @@ def run_crossval_cmd(args: argparse.Namespace) -> int:
     if args.json:
         atomic_write_text(records_json(records) + "\n", Path(args.json))
         print(f"json: {args.json}")
-    failed = [e for e in entries if e.record.learner == "are_ac" and any(not c.passed for c in e.checks)]
+    failed = [e for e in entries if e.record.learner == "are_ac" and (any(not c.passed for c in e.checks)
+                                                                      or not _bound_met(e.record))]
     return 1 if failed else 0
+
+
+def _bound_met(record: Any) -> bool:
+    """Check 3's bound (ARE-AC, kl, a game of :data:`deep.crossval.E2E_GAMES`): exploitability ≤ 5 % of ΔR; other
+    records have no bound."""
+    from deep.crossval import E2E_GAMES, EXPLOITABILITY_TOL
+
+    if record.game not in E2E_GAMES or record.family != "kl":
+        return True
+    return bool(record.exploitability <= EXPLOITABILITY_TOL * record.reward_range)

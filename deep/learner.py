@@ -141,6 +141,14 @@ class LearnerConfig:
     """Largest joint action count enumerated by ``discrete_expectation = "auto"``."""
     action_samples: int = 4
     """K joint actions per state in the sampled discrete expectations."""
+    policy_average: float | None = None
+    """Finite games: after every update round keep π̄ ← (1 − τ̄) π̄ + τ̄ π, an exponential moving average of the
+    tabular policy with rate τ̄ = this value (the first round sets π̄ = π); ``tabular_policy(env, averaged=True)``
+    returns it. None = off (not in the paper). Why: a robust value is a minimum of linear functions, so near an
+    equilibrium the actor ascends a kinked objective, and a constant-step (sub)gradient method's last iterate
+    chatters around the kink with an amplitude proportional to the step while the average of its iterates settles
+    (Polyak–Ruppert averaging; the average strategy is also what fictitious play and CFR certify). Measured in
+    ``docs/crossval.md``."""
 
     def __post_init__(self) -> None:
         for name in ("gamma", "tau"):
@@ -157,6 +165,9 @@ class LearnerConfig:
                      "action_samples"):
             _integer(name, getattr(self, name), 1)
         _integer("learning_starts", self.learning_starts, 0)
+        if self.policy_average is not None and (isinstance(self.policy_average, bool)
+                                                or not 0 < self.policy_average <= 1):
+            raise ValueError(f"policy_average must be None or in (0, 1], got {self.policy_average!r}")
         if self.grad_clip is not None:
             _positive("grad_clip", self.grad_clip)
         for name in ("actor_hidden", "critic_hidden"):
@@ -376,6 +387,7 @@ class MultiAgentLearner:
         self.steps = 0
         self.updates = 0
         self.episode = 0
+        self._policy_average: np.ndarray | None = None  # (N, S, act_max) float64, config.policy_average
 
     # ------------------------------------------------------------------------------------------------------------
     # index tables
@@ -985,6 +997,8 @@ class MultiAgentLearner:
         for target, online in self.target_pairs():
             soft_update(target, online, self.config.tau)
         self.updates += 1
+        if self.config.policy_average is not None and self.finite and self.discrete:
+            self._average_policy(self.config.policy_average)
         check_finite_losses(metrics, self.steps)
         # target networks are Polyak averages of finite online ones: checking the online networks suffices
         check_finite_parameters({k: v for k, v in self.networks().items() if not k.endswith("_target")}, self.steps)
@@ -1095,15 +1109,33 @@ class MultiAgentLearner:
     # finite games: the learned policy
 
     @torch.no_grad()
-    def tabular_policy(self, env: Any) -> list[np.ndarray]:
-        """The learned joint policy on a finite game: one (S, A_i) float64 array per agent (rows sum to 1)."""
+    def _average_policy(self, rate: float) -> None:
+        """π̄ ← (1 − rate) π̄ + rate π at every state (``LearnerConfig.policy_average``)."""
+        _, obs = self.finite_states()
+        probs = self.policy_logp(self.actor, obs).exp().double().cpu().numpy()
+        if self._policy_average is None:
+            self._policy_average = probs
+        else:
+            self._policy_average = (1.0 - rate) * self._policy_average + rate * probs
+
+    @torch.no_grad()
+    def tabular_policy(self, env: Any, *, averaged: bool = False) -> list[np.ndarray]:
+        """The learned joint policy on a finite game: one (S, A_i) float64 array per agent (rows sum to 1).
+
+        ``averaged``: the moving average π̄ of ``LearnerConfig.policy_average`` instead of the current actor
+        (ValueError when averaging is off or no update round has run yet)."""
         spec = getattr(env, "spec", None)
         if not self.finite or not self.discrete:
             raise ValueError("tabular_policy: only for finite games (tabular:* environments)")
         if spec is not None and (spec.state_dim != self.S or tuple(spec.action_dims) != self.act_dims):
             raise ValueError("tabular_policy: the environment does not match the learner's spec")
-        _, obs = self.finite_states()
-        probs = self.policy_logp(self.actor, obs).exp().double().cpu().numpy()
+        if averaged:
+            if self._policy_average is None:
+                raise ValueError("tabular_policy(averaged=True): no average yet (set policy_average and update)")
+            probs = self._policy_average
+        else:
+            _, obs = self.finite_states()
+            probs = self.policy_logp(self.actor, obs).exp().double().cpu().numpy()
         out = []
         for i in range(self.n):
             p = probs[i, :, : self.act_dims[i]]
@@ -1125,6 +1157,7 @@ class MultiAgentLearner:
             "np_rng": self.np_rng.bit_generator.state,
             "torch_gen": self.torch_gen.get_state(),
             "counters": {"steps": self.steps, "updates": self.updates, "episode": self.episode},
+            "policy_average": None if self._policy_average is None else self._policy_average.copy(),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -1147,6 +1180,8 @@ class MultiAgentLearner:
         self.torch_gen.set_state(torch.as_tensor(state["torch_gen"]).cpu())  # generator states live on the CPU
         c = state["counters"]
         self.steps, self.updates, self.episode = int(c["steps"]), int(c["updates"]), int(c["episode"])
+        avg = state.get("policy_average")
+        self._policy_average = None if avg is None else np.array(avg, dtype=np.float64)
 
 
 def _norm(v: Any) -> Any:

@@ -20,6 +20,11 @@ from are_ref import games
 from deep.crossval import (
     ADVERSARY_TOL,
     CRITIC_TOL,
+    E2E_EPISODES,
+    E2E_GAMES,
+    E2E_GAMMA,
+    E2E_RHO,
+    EXPLOITABILITY_TOL,
     CrossvalRecord,
     check_adversaries,
     check_critic,
@@ -27,6 +32,8 @@ from deep.crossval import (
     make_game,
     reward_range,
     spec_for,
+    train_end_to_end,
+    write_policy_npz,
 )
 from deep.crossval_cli import add_crossval_parser
 
@@ -71,6 +78,17 @@ def test_critic_reaches_robust_fixed_point(problem: tuple) -> None:
     game, _, pol, family = problem
     res = check_critic(game, pol, learner="are_ac", family=family, steps=50, seed=0)
     assert res.tolerance == pytest.approx(CRITIC_TOL * reward_range(game))
+    assert res.passed, res
+
+
+def test_score_penalty_keeps_the_worst_case() -> None:
+    """Property: nature's score penalty (AREACConfig.score_penalty, used by check 3) only bounds the scale of the
+    tilt scores, so the adversaries still reach the exact worst case (check 1) on a three-action game."""
+    game = make_game("random:4:2:3")
+    rng = np.random.default_rng(4)
+    q = rng.uniform(-3.0, 3.0, size=np.shape(game.rewards))
+    pol = [0.8 * rng.dirichlet(np.ones(c), size=game.n_states) + 0.2 / c for c in game.action_counts]
+    res = check_adversaries(game, q, pol, steps=150, extra={"score_penalty": 0.1})
     assert res.passed, res
 
 
@@ -150,22 +168,37 @@ def test_cli_quick_json_and_policies(tmp_path) -> None:
     assert (out / "report.md").exists() and list((out / "curves").glob("*.png"))
 
 
-E2E_GAMES = ("matching_pennies", "biased_rps")
-
-
 @pytest.mark.parametrize("name", E2E_GAMES)
 def test_end_to_end_certificate(name: str, tmp_path) -> None:
     """Property: ARE-AC trained from scratch (seeded) yields a tabular policy whose robust exploitability is a
     certificate: finite, ≥ 0, reproduced from the saved .npz by an independent tabular.robust_exploitability."""
-    from deep.crossval import train_end_to_end, write_policy_npz
     from tabular import robust_exploitability
 
-    game = games.make(name, gamma=0.5)
-    curve = train_end_to_end(game, learner="are_ac", rho=0.5, episodes=12, episode_length=10, evals=2, seed=0,
-                             extra={"actor_lr": 1e-4})
+    game = make_game(name, gamma=E2E_GAMMA)
+    curve = train_end_to_end(game, learner="are_ac", episodes=12, episode_length=10, evals=2, seed=0)
     assert len(curve.exploitability) == 2 and all(e >= -1e-9 and math.isfinite(e) for e in curve.exploitability)
     path = write_policy_npz(curve.policy, tmp_path / "p.npz")
     with np.load(path) as z:
         pol = [z[f"agent_{i}"] for i in range(game.n_agents)]
-    again = robust_exploitability(game, pol, spec_for("are_ac", "kl", 0.5)).total
+    again = robust_exploitability(game, pol, spec_for("are_ac", "kl", E2E_RHO)).total
     assert again == pytest.approx(curve.final_exploitability, abs=1e-9)
+
+
+@pytest.mark.parametrize("name", E2E_GAMES)
+def test_end_to_end_exploitability_bound(name: str) -> None:
+    """Property (check 3): ARE-AC trained from scratch by Alg. 1's loop (seed 0, E2E_EPISODES × 20 steps,
+    γ = 0.5, ρ = 0.5, kl) reaches a robust exploitability — tabular.robust_exploitability of its final
+    tabular_policy — of at most 5 % of the reward range on a game with a unique ARE."""
+    game = make_game(name, gamma=E2E_GAMMA)
+    curve = train_end_to_end(game, learner="are_ac", seed=0)
+    assert curve.episodes[-1] == E2E_EPISODES
+    assert curve.final_exploitability <= EXPLOITABILITY_TOL * reward_range(game), curve.exploitability
+
+
+@pytest.mark.parametrize("name", E2E_GAMES)
+def test_end_to_end_bound_catches_a_wrong_nature(name: str) -> None:
+    """Property: the same run with nature ascending its objective (sabotage="wrong_sign": the critic's target and
+    the actor face a best case instead of the worst) misses the same bound, so the check can fail."""
+    game = make_game(name, gamma=E2E_GAMMA)
+    curve = train_end_to_end(game, learner="are_ac", seed=0, sabotage="wrong_sign")
+    assert curve.final_exploitability > EXPLOITABILITY_TOL * reward_range(game), curve.exploitability

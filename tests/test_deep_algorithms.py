@@ -209,3 +209,48 @@ def test_exact_adversary_on_a_finite_game_is_the_inner_solver() -> None:
             tilt = kl_ball_tilt(play.log_nominal, scores, RHO).exp()
             assert torch.all((tilt * qbar).sum(-1) >= exact - 1e-5)
     assert torch.all(exact <= nominal + 1e-6)
+
+
+def test_policy_average_is_the_moving_average_of_the_iterates() -> None:
+    """Property: with policy_average τ̄ the averaged tabular policy is π̄_k = (1 − τ̄) π̄_{k−1} + τ̄ π_k over the
+    policies after each update round (π̄_1 = π_1), recomputed here from the actor alone; it survives a checkpoint
+    round trip, and asking for it without averaging is an error."""
+    env = _env("tabular", noise=None)
+    rate = 0.3
+    overrides = {**LEARNERS["are_ac"].config_class._tiny_overrides(), **TINY, "policy_average": rate,
+                 "rho_int": RHO, "rho_env": RHO}
+    learner = make_learner("are_ac", env.spec, overrides, seed=0)
+    with pytest.raises(ValueError, match="no average"):
+        learner.tabular_policy(env, averaged=True)
+    mine: list[np.ndarray] | None = None
+    rounds = 0
+    for ep in range(4):
+        learner.begin_episode(ep)
+        obs = env.reset(seed=ep)
+        done = False
+        while not done:
+            state = env.state()
+            decision = learner.act(obs, state, explore=True, transition_row=env.transition_row)
+            result = env.step(decision.actions, next_state_distribution=decision.next_state_distribution)
+            learner.store(obs, state, decision, result, env.state())
+            if learner.maybe_update() is not None:
+                rounds += 1
+                pol = learner.tabular_policy(env)
+                mine = pol if mine is None else [(1 - rate) * m + rate * p for m, p in zip(mine, pol, strict=True)]
+            obs, done = result.obs, result.terminated or result.truncated
+    assert rounds >= 2 and mine is not None
+    avg = learner.tabular_policy(env, averaged=True)
+    for a, m in zip(avg, mine, strict=True):
+        np.testing.assert_allclose(a, m, atol=1e-12)
+    assert not all(np.allclose(a, p) for a, p in zip(avg, learner.tabular_policy(env), strict=True))
+    twin = make_learner("are_ac", env.spec, overrides, seed=1)
+    buf = io.BytesIO()
+    torch.save(learner.state_dict(), buf)
+    buf.seek(0)
+    twin.load_state_dict(torch.load(buf, weights_only=False))
+    for a, b in zip(twin.tabular_policy(env, averaged=True), avg, strict=True):
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(ValueError, match="policy_average"):
+        config_for("maddpg", {"policy_average": 0.0})
+    with pytest.raises(ValueError, match="score_penalty"):
+        config_for("are_ac", {"score_penalty": -1.0})

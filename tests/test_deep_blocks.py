@@ -11,7 +11,15 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from deep.adversary import categorical_kl, entropy_ball, gaussian_ball_shift, gaussian_shift_kl, kl_ball_tilt
+from are_ref import worst_case
+from deep.adversary import (
+    FIXED_BETA_SHARE,
+    categorical_kl,
+    entropy_ball,
+    gaussian_ball_shift,
+    gaussian_shift_kl,
+    kl_ball_tilt,
+)
 from deep.buffer import ReplayBuffer
 from deep.common import (
     DivergenceError,
@@ -142,6 +150,108 @@ def test_kl_tilt_radius_zero_is_the_nominal_and_gradients_flow() -> None:
     assert scores.grad is not None and torch.all(torch.isfinite(scores.grad)) and scores.grad.abs().sum() > 0
     with pytest.raises(ValueError, match="same shape"):
         kl_ball_tilt(nu.log(), torch.zeros(2), 0.1)
+
+
+@st.composite
+def boundary_problems(draw: st.DrawFn) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, float]:
+    """A full-support nominal over n ≥ 3 categories, scores with a spread and a costs vector, and a radius below
+    the KL of every vertex (logits in [−1, 1] keep ν_max ≤ 0.79, so every vertex is ≥ 0.23 away): the tilt is on
+    the boundary, where β = β(z)."""
+    n = draw(st.integers(3, 6))
+    nu = torch.softmax(torch.tensor(draw(st.lists(st.floats(-1, 1), min_size=n, max_size=n)), dtype=torch.float64), 0)
+    z = torch.tensor(draw(st.lists(st.floats(-2, 2), min_size=n, max_size=n)), dtype=torch.float64)
+    z[0], z[1] = 1.0, -1.0  # a spread of at least 2
+    c = torch.tensor(draw(st.lists(st.floats(-3, 3), min_size=n, max_size=n)), dtype=torch.float64)
+    rho = draw(st.sampled_from([0.02, 0.05, 0.1, 0.2]))
+    return nu, z, c, rho
+
+
+def _tilt_objective(nu: torch.Tensor, z: torch.Tensor, c: torch.Tensor, rho: float, share: float) -> torch.Tensor:
+    return (kl_ball_tilt(nu.log(), z, rho, fixed_beta_share=share).exp() * c).sum()
+
+
+@PROPERTY
+@given(boundary_problems())
+def test_kl_tilt_gradient_is_the_implicit_derivative(problem: tuple) -> None:
+    """Property: with ``fixed_beta_share=0`` the gradient of c·q(z) is the derivative of the constrained map (β
+    re-solved at every z), checked against central finite differences (h = 1e-3; the monotone search resolves
+    t = β·span to 4e-7, so the differences carry ~1e-4 of noise); the default gradient is (1 − λ) of it plus λ of
+    the fixed-β gradient (``fixed_beta_share=1``), and the forward value does not depend on the share."""
+    nu, z0, c, rho = problem
+    grads = {}
+    for share in (0.0, FIXED_BETA_SHARE, 1.0):
+        z = z0.clone().requires_grad_(True)
+        f = _tilt_objective(nu, z, c, rho, share)
+        grads[share] = torch.autograd.grad(f, z)[0]
+        assert float(f.detach()) == pytest.approx(float(_tilt_objective(nu, z0, c, rho, 1.0)), abs=1e-12)
+    h = 1e-3
+    eye = torch.eye(len(z0), dtype=torch.float64)
+    with torch.no_grad():
+        fd = torch.stack([(_tilt_objective(nu, z0 + h * e, c, rho, 0.0) - _tilt_objective(nu, z0 - h * e, c, rho, 0.0))
+                          / (2 * h) for e in eye])
+    torch.testing.assert_close(grads[0.0], fd, atol=2e-3, rtol=1e-2)
+    mixed = (1 - FIXED_BETA_SHARE) * grads[0.0] + FIXED_BETA_SHARE * grads[1.0]
+    torch.testing.assert_close(grads[FIXED_BETA_SHARE], mixed, atol=1e-9, rtol=1e-9)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_kl_tilt_gradient_descends_to_the_exact_worst_case(seed: int) -> None:
+    """Property: Adam on the scores with the tilt's gradient reaches min_{KL(q ‖ ν) ≤ ρ} c·q (are_ref.worst_case)
+    within 1e-3 of the cost range on four categories; the fixed-β gradient alone (``fixed_beta_share=1``) stalls
+    more than 1.5e-3 away on the same problems (its stationary directions are not the worst case), so the check can
+    fail."""
+    gen = torch.Generator().manual_seed(seed)
+    nu = torch.softmax(torch.randn(4, dtype=torch.float64, generator=gen), 0)
+    c = torch.randn(4, dtype=torch.float64, generator=gen)
+    z0 = 0.1 * torch.randn(4, dtype=torch.float64, generator=gen)
+    exact = float(worst_case(c.numpy(), nu.numpy(), 0.1, "kl").value)
+    span = float(c.max() - c.min())
+    gaps = {}
+    for share in (FIXED_BETA_SHARE, 1.0):
+        z = torch.nn.Parameter(z0.clone())
+        opt = torch.optim.Adam([z], lr=1e-2)
+        for _ in range(600):
+            opt.zero_grad()
+            _tilt_objective(nu, z, c, 0.1, share).backward()
+            opt.step()
+        gaps[share] = (float(_tilt_objective(nu, z.detach(), c, 0.1, share)) - exact) / span
+    assert -1e-6 <= gaps[FIXED_BETA_SHARE] <= 1e-3, gaps
+    assert gaps[1.0] > 1.5e-3, gaps
+
+
+@PROPERTY
+@given(categorical_problems(), st.floats(0.01, 100.0), st.floats(-10.0, 10.0))
+def test_kl_tilt_is_invariant_to_the_scale_of_the_scores(problem: tuple, scale: float, shift: float) -> None:
+    """Property: the tilt depends on the scores only through their direction — q(a·z + b) = q(z) for a > 0 — so a
+    penalty on the scores' scale (AREACConfig.score_penalty) changes no perturbation."""
+    nu, scores, rho = problem
+    log_nu = torch.where(nu > 0, nu.log(), torch.full_like(nu, -math.inf))
+    z = scores.double()
+    q1 = kl_ball_tilt(log_nu, z, rho).exp()
+    q2 = kl_ball_tilt(log_nu, scale * z + shift, rho).exp()
+    torch.testing.assert_close(q1, q2, atol=1e-6, rtol=0)
+
+
+def test_kl_tilt_two_categories_still_turn() -> None:
+    """Property: on two categories the constrained map depends only on sign(z₁ − z₀), so the implicit gradient is
+    zero; the default gradient keeps the fixed-β share, which points the scores toward the cheaper category."""
+    nu = torch.tensor([0.5, 0.5], dtype=torch.float64)
+    c = torch.tensor([1.0, -1.0], dtype=torch.float64)
+    z = torch.tensor([0.3, -0.3], dtype=torch.float64, requires_grad=True)  # tilted toward the costly category
+    g0 = torch.autograd.grad(_tilt_objective(nu, z, c, 0.3, 0.0), z)[0]
+    g = torch.autograd.grad(_tilt_objective(nu, z, c, 0.3, FIXED_BETA_SHARE), z)[0]
+    assert float(g0.abs().max()) < 1e-12
+    assert float(g[0]) > 0 > float(g[1])  # descent lowers z₀, raises z₁: toward the cheaper category 1
+    # saturated tilts (t = β·span > 3): on the boundary near a vertex, and with the vertex inside the ball (t = 60)
+    for nominal, rho in (([0.9, 0.1], 0.1), ([0.95, 0.05], 0.1)):
+        nu_s = torch.tensor(nominal, dtype=torch.float32)
+        z_s = torch.tensor([0.07, -0.3], requires_grad=True)
+        q_s = kl_ball_tilt(nu_s.log(), z_s, rho).exp()
+        assert float(q_s[0].detach()) > 0.99
+        g_s = torch.autograd.grad((q_s * torch.tensor([-5.0, -7.9])).sum(), z_s)[0]
+        assert float(g_s[0]) > 0 > float(g_s[1]), (nominal, g_s)
+    with pytest.raises(ValueError, match="fixed_beta_share"):
+        kl_ball_tilt(nu.log(), z, 0.3, fixed_beta_share=1.5)
 
 
 def test_entropy_ball_is_the_entropy_set_of_eq8() -> None:
