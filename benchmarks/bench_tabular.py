@@ -6,7 +6,8 @@
    evaluation sweep (x fixed), the optimality sweep from cold (``solve_stage`` then polish) and warm-started
    from the previous sweep (as inside value / policy iteration). Target: robust at most 20× nominal. The
    environment part of a sweep (``environment_worst_case``: Q̲ of the 25,000 rows, shared-cost moment solver) is
-   timed on its own, cold and warm-started from the previous multipliers; the rest of a sweep is the stage.
+   timed on its own, cold and warm-started from the previous multipliers (and warm for the entropy family);
+   the rest of a sweep is the stage.
 2. How the cost of ``solve_are`` grows with S (100, 300, 1000, 3000; ``--quick``: 50, 100, 200) and with the
    joint action count (S = 100, A_i = 2, 3, 5, 8), as Markdown tables. The game is a seeded random
    zero-sum game
@@ -68,6 +69,10 @@ def sweep_ratios(n_states: int) -> list[tuple[str, float]]:
     t_env_cold = time.perf_counter() - t0
     t_env_warm = best_time(lambda: environment_worst_case(R, P, g.gamma, V2, spec, warm_multiplier=env.multiplier),
                            repeat=2)
+    spec_h = UncertaintySpec("entropy", 0.5, 0.5)
+    env_h = environment_worst_case(R, P, g.gamma, V, spec_h)
+    t_env_h = best_time(lambda: environment_worst_case(R, P, g.gamma, V2, spec_h, warm_multiplier=env_h.multiplier),
+                        repeat=2)
     return [
         ("nominal evaluation sweep", t_nom_eval),
         ("nominal optimality sweep", t_nom_opt),
@@ -77,6 +82,7 @@ def sweep_ratios(n_states: int) -> list[tuple[str, float]]:
         ("robust optimality sweep, warm", t_rob_warm),
         ("environment part of a robust sweep, cold (vs optimality)", t_env_cold),
         ("environment part of a robust sweep, warm (vs optimality)", t_env_warm),
+        ("environment part, entropy family, warm (vs optimality)", t_env_h),
         ("(nominal optimality sweep with input validation)", t_check),
     ]
 
