@@ -163,18 +163,25 @@ class SharedCostResult:
         lo = float(np.min(self.c))
         span = float(np.max(self.c)) - lo
         cs = (self.c - lo) / span if span > 0 else np.zeros(n)
-        m = np.broadcast_to(self.base, (B, n))[idx] if self.base.ndim == 1 else self.base[idx]
+        if self.base.ndim == 1:
+            m = np.broadcast_to(self.base, (idx.size, n))
+        else:  # (no gather for all rows: a fresh (B, n) copy costs its page faults)
+            m = self.base if rows is None else self.base[idx]
         meth = self.method[idx]
-        out = np.array(m, dtype=np.float64)
         tilt = meth == MOMENTS
+        every = bool(np.all(tilt))
+        out = np.empty((idx.size, n)) if every else np.array(m, dtype=np.float64)
         if np.any(tilt):
             b = self.beta[idx][tilt]
-            e = np.multiply((-b)[:, None], cs[None, :])
+            e = out if every else np.empty((b.size, n))  # (the usual case: every row tilted, one buffer)
+            np.multiply((-b)[:, None], cs[None, :], out=e)
             e += (b * self.shift[idx][tilt])[:, None]
             with np.errstate(under="ignore"):
                 np.exp(e, out=e)
-            e *= m[tilt]
-            out[tilt] = e / e.sum(axis=1, keepdims=True)
+            e *= m if every else m[tilt]
+            e /= e.sum(axis=1, keepdims=True)
+            if not every:
+                out[tilt] = e
         corner = meth == CORNER
         if np.any(corner):
             mc = m[corner]
