@@ -793,7 +793,8 @@ class _PooledEnv:
             # log Z with log1p for large t (small exponents): log(1 + Σ P (e^{−shift/t} − 1))
             with np.errstate(under="ignore"):
                 zm1 = np.sum(np.where(self.supp[states][:, None], P * np.expm1(-shift / ts), 0.0), axis=-1)
-            logZ = np.where(np.abs(zm1) < 0.5, np.log1p(zm1), np.log(Z))
+            with np.errstate(divide="ignore"):  # log1p(−1) in the branch np.where does not select
+                logZ = np.where(np.abs(zm1) < 0.5, np.log1p(zm1), np.log(Z))
             pe = e / Z[..., None]
             d = np.maximum(-np.sum(pe * shift, axis=-1) / np.where(pos, t, 1.0) - logZ, 0.0)
             env = cmin - np.where(pos, t, 0.0) * logZ
