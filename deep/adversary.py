@@ -210,7 +210,7 @@ def kl_ball_tilt(log_base: torch.Tensor, scores: torch.Tensor, radius: torch.Ten
         q0 = torch.exp(_log_tilt(lm, zd, beta0))
         mean0 = (q0 * zd).sum(dim=-1, keepdim=True)
         slope = beta0 * (q0 * (zd - mean0) ** 2).sum(dim=-1)  # ∂_β KL = β Var_q(z)
-        active = (beta0 > 0) & ~top & (slope > 1e-12)
+        active = (beta0 > 0) & ~top & (slope > 1e-12) & (t <= _T_MAX)  # beyond: near-ties, left to the share
     lm_s = log_base.to(scores.dtype)
     z = torch.where(supp, scores, torch.zeros_like(scores))
     value = _log_tilt(lm_s, z, beta0.to(scores.dtype))
@@ -240,7 +240,8 @@ def kl_ball_tilt(log_base: torch.Tensor, scores: torch.Tensor, radius: torch.Ten
         safe = torch.where(active, slope, torch.ones_like(slope))
         step = torch.where(active, (kl - kl.detach()) / safe, torch.zeros_like(kl))
         implicit = _log_tilt(lm_s, z, (beta0 - step).to(scores.dtype))
-        out = out + (1.0 - lam) * (implicit - implicit.detach())
+        carry = torch.where(supp, implicit - implicit.detach(), torch.zeros_like(implicit))  # −inf − (−inf) off supp
+        out = out + (1.0 - lam) * carry
     return out
 
 

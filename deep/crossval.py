@@ -135,7 +135,10 @@ E2E_OVERRIDES: dict[str, Any] = {
 M3DDPG, ``score_penalty`` for all but ARE-AC and its ablations). The two-timescale choice: the actor at 2e-4, the
 critic and nature at 3e-3, one update round every 5 steps; nature's scores kept at O(1) by ``score_penalty``
 (:class:`deep.are_ac.AREACConfig`) so that a two-action adversary turns as soon as the actor crosses the
-equilibrium (``docs/crossval.md``: without it ARE-AC cycles on matching pennies at ≈ 0.2–0.35 ΔR)."""
+equilibrium (``docs/crossval.md``: without it ARE-AC cycles on matching pennies, 0.51 ΔR at 250 episodes); the
+certified policy is the moving average of the iterates, ``policy_average`` 0.01 per update round (≈ 25 episodes;
+:class:`deep.learner.LearnerConfig`), because with a constant actor step the last iterate chatters around the
+kinked robust equilibrium (up to 0.12 ΔR on matching pennies; both are reported)."""
 
 
 # ----------------------------------------------------------------------------------------------------------------

@@ -79,7 +79,10 @@ def _plot(entry: Any, path: Path) -> None:
     ax0.set_xlabel("episode")
     ax0.set_ylabel("V(μ₀)")
     ax0.legend(fontsize=7)
-    ax1.plot(c.episodes, c.exploitability, marker="o")
+    ax1.plot(c.episodes, c.exploitability, marker="o", label="averaged policy (certified)" if c.averaged else None)
+    if c.averaged and c.last_exploitability:
+        ax1.plot(c.episodes, c.last_exploitability, marker=".", ls=":", label="last iterate")
+        ax1.legend(fontsize=7)
     ax1.axhline(0.0, color="k", ls="--")
     ax1.set_xlabel("episode")
     ax1.set_ylabel("robust exploitability")

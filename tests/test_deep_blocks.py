@@ -232,6 +232,22 @@ def test_kl_tilt_is_invariant_to_the_scale_of_the_scores(problem: tuple, scale: 
     torch.testing.assert_close(q1, q2, atol=1e-6, rtol=0)
 
 
+@PROPERTY
+@given(categorical_problems(), st.lists(st.floats(-3, 3), min_size=7, max_size=7))
+def test_kl_tilt_gradient_is_finite_with_zero_mass_categories(problem: tuple, costs: list[float]) -> None:
+    """Property: with gradients on, the value is the no-gradient value (−inf off the support, finite on it) and the
+    gradient of c·q is finite everywhere — also for nominals with zero-mass categories (padding, impossible next
+    states) and saturated tilts."""
+    nu, scores, rho = problem
+    log_nu = torch.where(nu > 0, nu.log(), torch.full_like(nu, -math.inf)).float()
+    z = scores.clone().requires_grad_(True)
+    log_q = kl_ball_tilt(log_nu, z, rho)
+    torch.testing.assert_close(log_q.detach(), kl_ball_tilt(log_nu, scores, rho))
+    c = torch.tensor(costs[: len(nu)], dtype=torch.float32)
+    (grad,) = torch.autograd.grad((log_q.exp() * c).sum(), z)
+    assert torch.all(torch.isfinite(grad)), grad
+
+
 def test_kl_tilt_two_categories_still_turn() -> None:
     """Property: on two categories the constrained map depends only on sign(z₁ − z₀), so the implicit gradient is
     zero; the default gradient keeps the fixed-β share, which points the scores toward the cheaper category."""
