@@ -128,17 +128,19 @@ E2E_EPISODE_LENGTH = 20
 QUICK_E2E_EPISODES = 100
 """``--quick`` (``make demo``): check 3 on 100 episodes (≈ 12 s of one core per learner)."""
 E2E_OVERRIDES: dict[str, Any] = {
-    "discrete_actor_gradient": "expected", "actor_lr": 2e-4, "critic_lr": 3e-3, "adversary_lr": 3e-3, "tau": 0.05,
-    "update_every": 5, "learning_starts": 64, "epsilon_decay": 300.0, "score_penalty": 0.1, "policy_average": 0.01,
+    "discrete_actor_gradient": "expected", "actor_lr": 4e-4, "actor_lr_decay": 250.0, "critic_lr": 3e-3,
+    "adversary_lr": 3e-3, "tau": 0.05, "update_every": 5, "learning_starts": 64, "epsilon_decay": 300.0,
+    "score_penalty": 0.1, "policy_average": 0.01,
 }
 """Check 3's config, for every learner (fields a learner does not have are skipped: ``adversary_lr`` for MADDPG and
-M3DDPG, ``score_penalty`` for all but ARE-AC and its ablations). The two-timescale choice: the actor at 2e-4, the
-critic and nature at 3e-3, one update round every 5 steps; nature's scores kept at O(1) by ``score_penalty``
-(:class:`deep.are_ac.AREACConfig`) so that a two-action adversary turns as soon as the actor crosses the
-equilibrium (``docs/crossval.md``: without it ARE-AC cycles on matching pennies, 0.51 ΔR at 250 episodes); the
-certified policy is the moving average of the iterates, ``policy_average`` 0.01 per update round (≈ 25 episodes;
-:class:`deep.learner.LearnerConfig`), because with a constant actor step the last iterate chatters around the
-kinked robust equilibrium (up to 0.12 ΔR on matching pennies; both are reported)."""
+M3DDPG, ``score_penalty`` for all but ARE-AC and its ablations). The two-timescale choice: the actor at
+4e-4 / (1 + k/250) after k update rounds (``actor_lr_decay``, :class:`deep.learner.LearnerConfig`: with a constant
+step the last iterate chatters around the kinked robust equilibrium, up to 0.16 ΔR on matching pennies and growing
+over 500 episodes), the critic and nature at 3e-3, one update round every 5 steps; nature's scores kept at O(1) by
+``score_penalty`` (:class:`deep.are_ac.AREACConfig`) so that a two-action adversary turns as soon as the actor
+crosses the equilibrium (``docs/crossval.md``: without it ARE-AC cycles on matching pennies); the certified policy
+is the moving average of the iterates, ``policy_average`` 0.01 per update round (≈ 25 episodes); the last iterate
+is reported beside it."""
 
 
 # ----------------------------------------------------------------------------------------------------------------

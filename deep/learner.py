@@ -141,6 +141,10 @@ class LearnerConfig:
     """Largest joint action count enumerated by ``discrete_expectation = "auto"``."""
     action_samples: int = 4
     """K joint actions per state in the sampled discrete expectations."""
+    actor_lr_decay: float | None = None
+    """K > 0: the actor's learning rate after k update rounds is actor_lr / (1 + k / K) (a Robbins–Monro schedule,
+    so that the last iterate settles at a kinked equilibrium instead of chattering around it); None = constant (the
+    paper's Table 2)."""
     policy_average: float | None = None
     """Finite games: after every update round keep π̄ ← (1 − τ̄) π̄ + τ̄ π, an exponential moving average of the
     tabular policy with rate τ̄ = this value (the first round sets π̄ = π); ``tabular_policy(env, averaged=True)``
@@ -165,6 +169,8 @@ class LearnerConfig:
                      "action_samples"):
             _integer(name, getattr(self, name), 1)
         _integer("learning_starts", self.learning_starts, 0)
+        if self.actor_lr_decay is not None:
+            _positive("actor_lr_decay", self.actor_lr_decay)
         if self.policy_average is not None and (isinstance(self.policy_average, bool)
                                                 or not 0 < self.policy_average <= 1):
             raise ValueError(f"policy_average must be None or in (0, 1], got {self.policy_average!r}")
@@ -993,6 +999,10 @@ class MultiAgentLearner:
     def update(self) -> dict[str, float]:
         """One update round (Alg. 1 lines 15–22) on a fresh mini-batch; raises DivergenceError on NaN/inf."""
         batch = self.tensor_batch(self.buffer.sample(self.config.batch_size, self.np_rng))
+        if self.config.actor_lr_decay is not None:
+            lr = self.config.actor_lr / (1.0 + self.updates / self.config.actor_lr_decay)
+            for group in self.optimisers["actor"].param_groups:
+                group["lr"] = lr
         metrics = self._update_round(batch)
         for target, online in self.target_pairs():
             soft_update(target, online, self.config.tau)

@@ -252,5 +252,28 @@ def test_policy_average_is_the_moving_average_of_the_iterates() -> None:
         np.testing.assert_array_equal(a, b)
     with pytest.raises(ValueError, match="policy_average"):
         config_for("maddpg", {"policy_average": 0.0})
+    with pytest.raises(ValueError, match="actor_lr_decay"):
+        config_for("maddpg", {"actor_lr_decay": -1.0})
     with pytest.raises(ValueError, match="score_penalty"):
         config_for("are_ac", {"score_penalty": -1.0})
+
+
+def test_actor_lr_decay_is_the_robbins_monro_schedule() -> None:
+    """Property: with actor_lr_decay K the actor's step in update round k (0-based) is actor_lr / (1 + k / K); the
+    other optimisers keep their rates."""
+    env = _env("tabular", noise=None)
+    overrides = {**LEARNERS["maddpg"].config_class._tiny_overrides(), **TINY, "actor_lr": 1e-3,
+                 "actor_lr_decay": 4.0}
+    learner = make_learner("maddpg", env.spec, overrides, seed=0)
+    seen: list[float] = []
+    round_ = learner._update_round
+
+    def spy(batch: Any) -> dict[str, float]:
+        seen.append(learner.optimisers["actor"].param_groups[0]["lr"])
+        assert learner.optimisers["critic"].param_groups[0]["lr"] == learner.config.critic_lr
+        return round_(batch)
+
+    learner._update_round = spy  # type: ignore[method-assign]
+    _train(learner, env, episodes=4)
+    assert len(seen) >= 3
+    np.testing.assert_allclose(seen, [1e-3 / (1 + k / 4.0) for k in range(len(seen))], rtol=1e-12)
