@@ -111,6 +111,10 @@ DEFAULT_GAMES = ("matching_pennies", "coordination", "rps", "biased_rps", "two_s
 RHO = 0.1
 """The small radius of both sources in the suite (the unique-ARE regime of the one-state games)."""
 
+#: Checks 1–2 budgets (adversary steps, critic rounds) of the full suite where (300, 120) is too small: pursuit has
+#: 400 (s, a) pairs against 4–9 on the one-state games; at (300, 120) its critic misses (0.21 ΔR), at (600, 400) the
+#: adversaries reach 0.003–0.006 ΔR and the critic 0.004–0.006 ΔR (docs/crossval.md).
+SUITE_BUDGETS: dict[str, tuple[int, int]] = {"pursuit": (600, 400)}
 _GAME_PARAMS: dict[str, dict[str, Any]] = {"pursuit": {"width": 2, "height": 2}, "random": {"n_states": 4}}
 
 E2E_GAMES = ("matching_pennies", "biased_rps")
@@ -719,7 +723,6 @@ def run_crossval(
         if lr not in LEARNERS:
             raise ValueError(f"unknown learner {lr!r}: expected one of {', '.join(LEARNERS)}")
     out = Path(out_dir)
-    adv_steps, critic_steps = (100, 40) if quick else (300, 120)
     episodes = QUICK_E2E_EPISODES if quick else E2E_EPISODES
     jobs = [(g, f, lr) for g in games for f in families for lr in learners]
     records: list[CrossvalRecord] = []
@@ -730,6 +733,7 @@ def run_crossval(
         bar.set_postfix(game=gname, family=family, learner=lname)
         game = make_game(gname)
         checks: list[CheckResult] = []
+        adv_steps, critic_steps = (100, 40) if quick else SUITE_BUDGETS.get(gname.split(":")[0], (300, 120))
         if lname in ROBUST_LEARNERS:
             q, pol = _random_table(game, rng)
             checks.append(check_adversaries(game, q, pol, learner=lname, family=family, steps=adv_steps, seed=seed))
