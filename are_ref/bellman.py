@@ -103,7 +103,6 @@ from functools import cached_property
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.special import entr
 
 from are_ref.entropy import shannon_entropy
 from are_ref.shared_cost import SharedCostResult, shared_cost_worst_case
@@ -343,6 +342,27 @@ def _base_radius(nu: Array, rho: float | Array, family: str) -> tuple[Array, Arr
 # Environment: the worst case of each transition row against V
 
 
+def _kl_to_uniform(rows: Array) -> Array:
+    """KL(P_r ‖ u) = Σ_j P_rj log(n P_rj) for each row of ``rows`` (B, n); 0 up to one rounding at P_r = u.
+
+    In blocks of ≈ 16 MB through one reused buffer: a (B, n) temporary of a large kernel costs more in first
+    touches of fresh memory than the logarithms themselves. Zero entries give 0 · log(tiny) = 0.
+    """
+    B, n = rows.shape
+    out = np.empty(B)
+    step = max(1, (1 << 21) // n)
+    buf = np.empty((min(step, B), n))
+    tiny = np.finfo(np.float64).tiny
+    for i in range(0, B, step):
+        blk = rows[i : i + step]
+        w = buf[: blk.shape[0]]
+        np.multiply(blk, float(n), out=w)
+        np.maximum(w, tiny, out=w)
+        np.log(w, out=w)
+        out[i : i + step] = np.einsum("ij,ij->i", blk, w)
+    return out
+
+
 def environment_worst_case(
     rewards: ArrayLike,
     transitions: ArrayLike,
@@ -388,10 +408,7 @@ def environment_worst_case(
             base, r = rows, np.full(rows.shape[0], rho_f)
         else:  # H(P_ab) − H(p) ≤ ρ ⇔ KL(p ‖ u) ≤ ρ + KL(P_ab ‖ u): one uniform base shared by every row
             base = np.full(S, 1.0 / S)
-            # KL(P ‖ u) = Σ_j P_j log(S P_j) = −Σ_j entr(S P_j)/S: one pass, exactly 0 at P = u
-            work = np.multiply(rows, float(S))
-            entr(work, out=work)
-            r = np.maximum(rho_f - work.sum(axis=1) / S, 0.0)
+            r = np.maximum(rho_f + _kl_to_uniform(rows), 0.0)
         warm = None if warm_multiplier is None else np.asarray(warm_multiplier, dtype=np.float64).reshape(-1)
         sc = shared_cost_worst_case(Vv, base, r, warm_multiplier=warm, check=False)
         if spec.family == "kl":  # P·V from the same matrix product (the first Chebyshev moment)

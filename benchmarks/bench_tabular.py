@@ -1,9 +1,9 @@
 """Benchmark of the tabular solvers: ``python -m benchmarks.bench_tabular [--quick]``.
 
-1. One robust Bellman sweep (rectangular, kl, ρ_int = ρ_env = 0.5) against one nominal sweep for agent
-0 of the
+1. One robust Bellman sweep (rectangular, kl, ρ_int = ρ_env = 0.5) against one nominal sweep for agent 0 of the
    same random game (S = 1000, two agents with 5 actions each; ``--quick``: S = 200), printed as ratios: the
-   evaluation sweep (x fixed), the optimality sweep from cold (``solve_stage`` then polish) and warm-started
+   evaluation sweep (x fixed), the optimality sweep from cold (no warm start: ``solve_stage`` from scratch; timed
+   after one untimed sweep at another V, so one-time costs of the process are not charged) and warm-started
    from the previous sweep (as inside value / policy iteration). Target: robust at most 20× nominal. The
    environment part of a sweep (``environment_worst_case``: Q̲ of the 25,000 rows, shared-cost moment solver) is
    timed on its own, cold and warm-started from the previous multipliers (and warm for the entropy family);
@@ -53,20 +53,23 @@ def sweep_ratios(n_states: int) -> list[tuple[str, float]]:
     t_nom_eval = best_time(lambda: nominal_operator(R, P, g.gamma, nu, V, pol[0], check=False))
     t_nom_opt = best_time(lambda: nominal_operator(R, P, g.gamma, nu, V, check=False))
     V2 = V + 1e-3 * rng.normal(size=n_states)
-    t0 = time.perf_counter()
+    # "cold" = no warm start from a previous sweep, not the process's first call: one untimed sweep at another V
+    # first, so that lazy imports (HiGHS) and the first touch of the work buffers are not charged to it
+    V0 = rng.normal(size=n_states)
+    evaluation_operator(R, P, g.gamma, nu, V0, pol[0], spec, check=False)
+    optimality_operator(R, P, g.gamma, nu, V0, spec, check=False)
     ev = evaluation_operator(R, P, g.gamma, nu, V, pol[0], spec, check=False)
-    t_rob_eval_cold = time.perf_counter() - t0
+    t_rob_eval_cold = best_time(lambda: evaluation_operator(R, P, g.gamma, nu, V, pol[0], spec, check=False),
+                                repeat=2)
     t_rob_eval = best_time(lambda: evaluation_operator(R, P, g.gamma, nu, V2, pol[0], spec, warm=ev,
                                                        check=False), repeat=2)
-    t0 = time.perf_counter()
     first = optimality_operator(R, P, g.gamma, nu, V, spec, check=False)
-    t_rob_cold = time.perf_counter() - t0
+    t_rob_cold = best_time(lambda: optimality_operator(R, P, g.gamma, nu, V, spec, check=False), repeat=2)
     t_rob_warm = best_time(lambda: optimality_operator(R, P, g.gamma, nu, V2, spec, warm=first, check=False),
                            repeat=2)
     t_check = best_time(lambda: nominal_operator(R, P, g.gamma, nu, V))
-    t0 = time.perf_counter()
     env = environment_worst_case(R, P, g.gamma, V, spec)
-    t_env_cold = time.perf_counter() - t0
+    t_env_cold = best_time(lambda: environment_worst_case(R, P, g.gamma, V, spec), repeat=2)
     t_env_warm = best_time(lambda: environment_worst_case(R, P, g.gamma, V2, spec, warm_multiplier=env.multiplier),
                            repeat=2)
     spec_h = UncertaintySpec("entropy", 0.5, 0.5)

@@ -476,3 +476,23 @@ def test_bad_inputs_are_rejected_with_a_named_problem() -> None:
         optimality_operator(R, P, 1.0, nu, V, spec)
     with pytest.raises(ValueError, match="spec"):
         optimality_operator(R, P, gamma, nu, V, "kl")  # type: ignore[arg-type]
+
+
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 300), zeros=st.booleans())
+@settings(derandomize=True, deadline=None, max_examples=30)
+def test_kl_to_uniform_matches_the_definition(seed: int, n: int, zeros: bool) -> None:
+    """Property: the blocked KL(P ‖ u) of the entropy environment radii equals log n − H(P) (the definition,
+    are_ref.entropy) on kernels with and without zero entries, and is 0 up to one rounding on uniform rows."""
+    from are_ref.bellman import _kl_to_uniform
+    from are_ref.entropy import shannon_entropy
+
+    rng = np.random.default_rng(seed)
+    rows = rng.dirichlet(np.full(n, 0.7), size=3000)  # more rows than one block when n is large
+    if zeros:
+        rows[rng.random(rows.shape) < 0.3] = 0.0
+        rows[:, 0] += 1e-3
+        rows /= rows.sum(axis=1, keepdims=True)
+    got = _kl_to_uniform(rows)
+    want = np.log(n) - shannon_entropy(rows)
+    assert np.allclose(got, want, rtol=0, atol=1e-12)
+    assert np.all(np.abs(_kl_to_uniform(np.full((5, n), 1.0 / n))) <= 4 * np.finfo(float).eps)
