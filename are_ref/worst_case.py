@@ -396,8 +396,7 @@ def _newton_moments(
             mean_out[rows] = mean[k]
             d_out[rows] = d[k]
             live &= ~ok
-        # untrusted rows leave for the cancellation-free path
-        live &= trusted | ~live
+        live &= trusted  # untrusted rows leave for the cancellation-free path
         n_live = int(np.count_nonzero(live))
         if n_live < 0.67 * nb:
             k = np.flatnonzero(live)

@@ -202,3 +202,31 @@ def test_end_to_end_bound_catches_a_wrong_nature(name: str) -> None:
     game = make_game(name, gamma=E2E_GAMMA)
     curve = train_end_to_end(game, learner="are_ac", seed=0, sabotage="wrong_sign")
     assert curve.final_exploitability > EXPLOITABILITY_TOL * reward_range(game), curve.exploitability
+
+
+def test_suite_budgets_reach_the_checks(monkeypatch, tmp_path) -> None:
+    """run_crossval gives pursuit its SUITE_BUDGETS (adversary steps, critic rounds) and the other games the
+    default (300, 120); the checks and the training are replaced by recorders, so only the wiring is tested."""
+    import deep.crossval as cv
+
+    seen: dict[str, tuple[int, int]] = {}
+
+    def fake_adv(game, q, pol, *, learner, family, steps, seed):  # type: ignore[no-untyped-def]
+        seen[game.name] = (steps, -1)
+        return cv.CheckResult("adversaries", 0.0, 1.0)
+
+    def fake_critic(game, pol, *, learner, family, steps, seed):  # type: ignore[no-untyped-def]
+        seen[game.name] = (seen[game.name][0], steps)
+        return cv.CheckResult("critic", 0.0, 1.0)
+
+    class Curve:
+        def __init__(self, game) -> None:  # type: ignore[no-untyped-def]
+            self.policy = [np.full((game.n_states, a), 1.0 / a) for a in game.action_counts]
+            self.final_exploitability = 0.0
+
+    monkeypatch.setattr(cv, "check_adversaries", fake_adv)
+    monkeypatch.setattr(cv, "check_critic", fake_critic)
+    monkeypatch.setattr(cv, "train_end_to_end", lambda game, **kw: Curve(game))
+    monkeypatch.setattr(cv, "_reference_value", lambda game, spec: 0.0)
+    cv.run_crossval(games=("pursuit", "matching_pennies"), families=("kl",), learners=("are_ac",), out_dir=tmp_path)
+    assert seen == {"pursuit": cv.SUITE_BUDGETS["pursuit"], "matching_pennies": (300, 120)}
