@@ -431,8 +431,10 @@ def _worst_case_rows(
     with np.errstate(divide="ignore"):
         kl_max = -np.log(m_star)
 
-    corner = ~const & (r >= kl_max)  # the whole argmin set is reachable: λ = 0
-    zero = ~const & ~corner & (r <= 0.0)
+    # radius 0 first: U = {m}, so p = m bit for bit, even where the argmin set already holds all but a
+    # subnormal share of m (kl_max = −log m* rounds to 0 and the corner test would drop that share)
+    zero = ~const & (r <= 0.0)
+    corner = ~const & ~zero & (r >= kl_max)  # the whole argmin set is reachable: λ = 0
     inner = ~const & ~corner & ~zero
     every = bool(np.all(inner))
     p = np.empty_like(m) if every else m.copy()
