@@ -31,6 +31,7 @@ typecheck: $(STAMP)
 	$(BIN)/mypy
 
 test: lint typecheck
+	$(BIN)/lint-imports
 	$(BIN)/python -m pytest -n auto
 
 bench: $(STAMP)

@@ -4,7 +4,13 @@ Subcommands
 -----------
 ``are-ref game GAME``      validate a game file (or a built-in game) and describe it.
 ``are-ref demo``           run the main job on its built-in default and write a report.
-``are-ref solve GAME``     compute a certified ARE (from :mod:`tabular`).
+
+The other packages add theirs (``solve`` from :mod:`tabular`, ``check`` from :mod:`proofs_check`, ``train``,
+``crossval``, ``sweep`` and ``report`` from :mod:`deep`) through the entry-point group ``are_ref.commands``
+(``pyproject.toml``): each entry names a function ``add(subparsers)`` that adds one subcommand. This module reads
+the group with :func:`importlib.metadata.entry_points` and imports none of those packages itself, so the arrows
+between the packages point one way only (``docs/architecture.md``). A new entry point appears after the project
+is reinstalled (``pip install --no-deps -e .``).
 
 Every subcommand exits with 0 on success and 2 on bad input, printing one line that names the problem.
 """
@@ -12,17 +18,24 @@ Every subcommand exits with 0 on success and 2 on bad input, printing one line t
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import sys
 from collections.abc import Sequence
+from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Any
 
 from are_ref import games
 from are_ref.game import Game, load_game
 
-__all__ = ["main", "build_parser", "resolve_game", "parse_params"]
+__all__ = ["main", "build_parser", "resolve_game", "parse_params", "COMMAND_GROUP"]
+
+#: The entry-point group through which a package adds a subcommand: ``name = "module:add"``, with
+#: ``add(subparsers)`` adding the subcommand ``name`` to an :mod:`argparse` subparsers object.
+COMMAND_GROUP = "are_ref.commands"
+
+#: Top-level packages of this project: an entry point whose own package is absent is left out silently.
+_PROJECT_PACKAGES = ("are_ref", "tabular", "deep", "proofs_check")
 
 
 def parse_params(items: Sequence[str] | None) -> dict[str, Any]:
@@ -112,39 +125,22 @@ def build_parser() -> argparse.ArgumentParser:
     p_demo.add_argument("--quick", action="store_true", help="the smallest version (seconds)")
     p_demo.set_defaults(func=_cmd_demo)
 
-    for module, adder in _EXTENSIONS:
+    seen: set[str] = set()
+    for ep in entry_points(group=COMMAND_GROUP):
+        if ep.name in seen:  # the same project installed twice (an old wheel beside an editable install)
+            continue
+        seen.add(ep.name)
         try:
-            add = getattr(importlib.import_module(module), adder)
+            add = ep.load()
         except ImportError as err:  # an optional extra (torch, ray) is not installed: say so in --help
-            missing = err.name or module
-            if missing.split(".")[0] in ("are_ref", "tabular", "deep", "proofs_check"):
+            missing = err.name or ep.module
+            if missing.split(".")[0] in _PROJECT_PACKAGES:
                 continue  # a part of this project not present in this checkout
-            note = sub.add_parser(
-                _EXTENSION_NAMES[adder], help=f"(unavailable: install the extra that provides {missing!r})"
-            )
+            note = sub.add_parser(ep.name, help=f"(unavailable: install the extra that provides {missing!r})")
             note.set_defaults(func=_unavailable(missing))
         else:
             add(sub)
     return parser
-
-
-#: Subcommands contributed by the other packages, added when their imports succeed.
-_EXTENSIONS: tuple[tuple[str, str], ...] = (
-    ("tabular.cli", "add_solve_parser"),
-    ("proofs_check.cli", "add_check_parser"),
-    ("deep.cli", "add_train_parser"),
-    ("deep.crossval_cli", "add_crossval_parser"),
-    ("deep.sweep.cli", "add_sweep_parser"),
-    ("deep.sweep.cli", "add_report_parser"),
-)
-_EXTENSION_NAMES = {
-    "add_solve_parser": "solve",
-    "add_check_parser": "check",
-    "add_train_parser": "train",
-    "add_crossval_parser": "crossval",
-    "add_sweep_parser": "sweep",
-    "add_report_parser": "report",
-}
 
 
 def _unavailable(missing: str) -> Any:

@@ -7,57 +7,33 @@ The demo walks through what the project computes, on the built-in biased rock-pa
    (ρ = 0.1, 0.5, 1.5: low, mid, high of Appendix B.2), with the certificate of each solve;
 2. the robust stage game max_x min_{q ∈ U} xᵀMq (Eq. 13 at one state): the agent's robust mixed strategy, its
    guaranteed value, the best pure action's guaranteed value (mixing pays), and the duality gap;
-3. when the :mod:`tabular` package is installed, a certified ARE of built-in games under each structure and family.
+3. the sections the other packages register (entry-point group ``are_ref.demo_sections``, read by
+   :func:`demo_sections`): :mod:`tabular` adds a certified ARE of built-in games under each structure and family.
 
-Everything is seeded and deterministic; the report is written atomically (a crash leaves the previous one).
+Everything is seeded and deterministic; the report is written atomically (:func:`are_ref.io.write_atomic`: a
+crash leaves the previous one).
 """
 
 from __future__ import annotations
 
 import json
-import os
-import tempfile
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from are_ref import games
+from are_ref.io import markdown_table, write_atomic
 from are_ref.spec import FAMILIES
 from are_ref.stage import solve_stage
 from are_ref.worst_case import worst_case
 
-__all__ = ["run_demo", "inner_table", "stage_table", "markdown_table", "write_atomic", "NOISE_LEVELS"]
+__all__ = ["run_demo", "inner_table", "stage_table", "demo_sections", "NOISE_LEVELS", "SECTION_GROUP"]
 
 #: The paper's noise levels (Appendix B.2): ρ_int = ρ_env = 0.1, 0.5, 1.5 for low, mid, high.
 NOISE_LEVELS: dict[str, float] = {"low": 0.1, "mid": 0.5, "high": 1.5}
-
-
-def markdown_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
-    """A GitHub-flavoured Markdown table."""
-
-    def cell(v: Any) -> str:
-        if isinstance(v, float):
-            return f"{v:.6g}"
-        return str(v)
-
-    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
-    lines += ["| " + " | ".join(cell(v) for v in row) + " |" for row in rows]
-    return "\n".join(lines)
-
-
-def write_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file and a rename, so a crash never leaves half a file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _fmt_dist(p: np.ndarray) -> str:
@@ -101,13 +77,25 @@ def stage_table(radii: Sequence[float] = (0.0, 0.1, 0.5, 1.5)) -> tuple[list[str
     return header, rows
 
 
-def _tabular_section(quick: bool) -> str | None:
-    try:
-        from tabular.demo import demo_section
-    except ImportError:
-        return None
-    section: str = demo_section(quick=quick)
-    return section
+#: The entry-point group through which a package adds a section to the demo: ``name = "module:function"`` with
+#: ``function(quick: bool) -> str`` returning Markdown (see ``pyproject.toml``; tabular registers ``tabular``).
+SECTION_GROUP = "are_ref.demo_sections"
+
+
+def demo_sections() -> list[tuple[str, Callable[..., str]]]:
+    """The registered demo sections as ``(name, function)``, in the order of their registration.
+
+    A section whose package cannot be imported (not part of this installation) is left out: the demo then
+    has only its own two sections.
+    """
+    out: list[tuple[str, Callable[..., str]]] = []
+    for ep in entry_points(group=SECTION_GROUP):
+        try:
+            fn = ep.load()
+        except ImportError:
+            continue
+        out.append((ep.name, fn))
+    return out
 
 
 def run_demo(out: Path, *, quick: bool = False) -> Path:
@@ -134,8 +122,8 @@ def run_demo(out: Path, *, quick: bool = False) -> Path:
     parts += [text, ""]
     results["stage"] = {"header": h, "rows": rows}
 
-    section = _tabular_section(quick)
-    if section is not None:
+    for _, make_section in demo_sections():
+        section = str(make_section(quick=quick))
         print(section, "\n")
         parts += [section, ""]
 

@@ -28,7 +28,7 @@ Probabilities are checked against :data:`PROB_ATOL` and are never renormalised: 
 is an error, not something to repair silently.
 
 Discount. The paper writes :math:`\gamma \in (0, 1]` under Eq. 1; the discounted operators of the formulation
-(``shared/design/formulation.md``) are contractions only for :math:`\gamma < 1`, so are-ref requires
+(``docs/formulation.md``) are contractions only for :math:`\gamma < 1`, so are-ref requires
 :math:`\gamma \in [0, 1)`.
 
 References
@@ -40,17 +40,16 @@ References
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import numbers
 import os
-import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from are_ref.game_format import FORMAT_NAME, FORMAT_VERSION, game_json, read_game_file, write_game_file
 
 __all__ = [
     "PROB_ATOL",
@@ -65,12 +64,6 @@ __all__ = [
 PROB_ATOL = 1e-9
 """Tolerance on probability rows: a row p is accepted when every entry is finite and ``>= 0`` exactly and
 ``|sum(p) - 1| <= PROB_ATOL``."""
-
-FORMAT_NAME = "are-ref-game"
-"""Value of the ``"format"`` field of a saved game (``docs/game-format.md``)."""
-
-FORMAT_VERSION = 1
-"""Value of the ``"version"`` field of a saved game written by this module."""
 
 
 # --------------------------------------------------------------------------------------------------
@@ -480,48 +473,23 @@ class Game:
     def save(self, path: str | os.PathLike[str]) -> None:
         """Write the game to ``path``: ``.json`` (human-writable) or ``.npz`` (compressed, for large games).
 
-        The format is described in ``docs/game-format.md``; :func:`load_game` reads both back bit for bit.
+        The format is described in ``docs/game-format.md`` (:mod:`are_ref.game_format`); :func:`load_game` reads
+        both back bit for bit. The file is written atomically.
 
         Raises:
             ValueError: if the suffix is neither ``.json`` nor ``.npz``.
         """
-        p = Path(path)
-        suffix = p.suffix.lower()
-        if suffix == ".json":
-            p.write_text(self._to_json(), encoding="utf-8")
-        elif suffix == ".npz":
-            meta = json.dumps(self._metadata())
-            with open(p, "wb") as fh:
-                np.savez_compressed(
-                    fh,
-                    meta=np.array(meta),
-                    gamma=np.array(self.gamma, dtype=np.float64),
-                    rewards=self.rewards,
-                    transitions=self.transitions,
-                    initial=self.initial,
-                )
-        else:
-            raise ValueError(f"{path}: unknown game file suffix {p.suffix!r}; use '.json' or '.npz'")
+        write_game_file(path, self._file_fields())
 
-    def _metadata(self) -> dict[str, Any]:
-        return {
-            "format": FORMAT_NAME,
-            "version": FORMAT_VERSION,
-            "name": self.name,
-            "agent_names": None if self.agent_names is None else list(self.agent_names),
-            "action_names": None if self.action_names is None else [list(a) for a in self.action_names],
-            "state_names": None if self.state_names is None else list(self.state_names),
-        }
+    def _file_fields(self) -> dict[str, Any]:
+        """The fields a game file stores (:mod:`are_ref.game_format`)."""
+        return {"name": self.name, "agent_names": self.agent_names, "action_names": self.action_names,
+                "state_names": self.state_names, "gamma": self.gamma, "initial": self.initial,
+                "rewards": self.rewards, "transitions": self.transitions}
 
     def _to_json(self) -> str:
-        # json writes floats with repr, which round-trips every finite float64 exactly.
-        fields: dict[str, Any] = self._metadata()
-        fields["gamma"] = self.gamma
-        fields["initial"] = self.initial.tolist()
-        fields["rewards"] = self.rewards.tolist()
-        fields["transitions"] = self.transitions.tolist()
-        body = ",\n".join(f"  {json.dumps(key)}: {json.dumps(value)}" for key, value in fields.items())
-        return "{\n" + body + "\n}\n"
+        """The ``.json`` text :meth:`save` writes."""
+        return game_json(self._file_fields())
 
 
 @dataclass(frozen=True)
@@ -623,187 +591,18 @@ def validate_policy(game: Game, policy: Sequence[Any]) -> list[np.ndarray]:
 # Loading
 # ----------------------------------------------------------------------------------------------------
 
-_REQUIRED = ("format", "version", "gamma", "initial", "rewards", "transitions")
-_OPTIONAL = ("name", "agent_names", "action_names", "state_names")
-
-
 def load_game(path: str | os.PathLike[str]) -> Game:
     """Read a game written by :meth:`Game.save` or by hand (``docs/game-format.md``).
 
-    The format is chosen by the suffix, ``.json`` or ``.npz``.
+    The format is chosen by the suffix, ``.json`` or ``.npz`` (:func:`are_ref.game_format.read_game_file`).
 
     Raises:
         ValueError: for an unknown suffix, an unreadable file, a missing or unknown field, a field of the
             wrong type or nested-list shape, an unknown format version, or an invalid game; the message starts
             with the path and names the field.
     """
-    p = Path(path)
-    suffix = p.suffix.lower()
-    if suffix == ".json":
-        fields = _read_json(p)
-    elif suffix == ".npz":
-        fields = _read_npz(p)
-    else:
-        raise ValueError(f"{path}: unknown game file suffix {p.suffix!r}; use '.json' or '.npz'")
+    fields = read_game_file(path)
     try:
         return Game(**fields)
     except ValueError as exc:
         raise ValueError(f"{path}: {exc}") from exc
-
-
-def _check_header(data: dict[str, Any], path: Path) -> None:
-    for key in _REQUIRED:
-        if key not in data:
-            raise ValueError(f"{path}: missing field {key!r} (required: {', '.join(_REQUIRED)})")
-    unknown = sorted(set(data) - set(_REQUIRED) - set(_OPTIONAL))
-    if unknown:
-        raise ValueError(
-            f"{path}: unknown field(s) {', '.join(repr(k) for k in unknown)} "
-            f"(allowed: {', '.join(_REQUIRED + _OPTIONAL)})"
-        )
-    if data["format"] != FORMAT_NAME:
-        raise ValueError(f"{path}: field 'format' must be {FORMAT_NAME!r}, got {data['format']!r}")
-    version = data["version"]
-    if isinstance(version, bool) or not isinstance(version, int):
-        raise ValueError(f"{path}: field 'version' must be an integer, got {version!r}")
-    if version != FORMAT_VERSION:
-        raise ValueError(
-            f"{path}: unknown format version {version} in field 'version' "
-            f"(this reader knows {FORMAT_VERSION})"
-        )
-
-
-def _string_list(value: Any, field: str, path: Path) -> tuple[str, ...] | None:
-    if value is None:
-        return None
-    if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
-        raise ValueError(f"{path}: field {field!r} must be null or a list of strings, got {value!r}")
-    return tuple(value)
-
-
-def _names_fields(data: dict[str, Any], path: Path) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    name = data.get("name", "")
-    if not isinstance(name, str):
-        raise ValueError(f"{path}: field 'name' must be a string, got {name!r}")
-    out["name"] = name
-    out["agent_names"] = _string_list(data.get("agent_names"), "agent_names", path)
-    out["state_names"] = _string_list(data.get("state_names"), "state_names", path)
-    actions = data.get("action_names")
-    if actions is None:
-        out["action_names"] = None
-    else:
-        if not isinstance(actions, list):
-            raise ValueError(f"{path}: field 'action_names' must be null or a list of lists of strings, "
-                             f"got {actions!r}")
-        per_agent = []
-        for i, a in enumerate(actions):
-            if not isinstance(a, list):
-                raise ValueError(f"{path}: field 'action_names[{i}]' must be a list of strings, got {a!r}")
-            per_agent.append(_string_list(a, f"action_names[{i}]", path))
-        out["action_names"] = tuple(per_agent)
-    return out
-
-
-def _nested(value: Any, field: str, path: Path) -> np.ndarray:
-    """A float64 array from a rectangular nested list of JSON numbers; errors name the field and position."""
-    if not isinstance(value, list):
-        raise ValueError(
-            f"{path}: field {field!r} must be a nested list of numbers, got {type(value).__name__}"
-        )
-    shape: list[int] = []
-    node: Any = value
-    while isinstance(node, list):
-        shape.append(len(node))
-        if not node:
-            break
-        node = node[0]
-
-    def check(item: Any, depth: int, where: str) -> None:
-        if depth < len(shape):
-            if not isinstance(item, list) or len(item) != shape[depth]:
-                got = f"a list of length {len(item)}" if isinstance(item, list) else repr(item)
-                raise ValueError(
-                    f"{path}: field {field!r} has a bad nested list shape: {field}{where} should be a list "
-                    f"of length {shape[depth]} (like {field}{'[0]' * (depth)}), got {got}"
-                )
-            for k, sub in enumerate(item):
-                check(sub, depth + 1, f"{where}[{k}]")
-        elif isinstance(item, bool) or not isinstance(item, int | float):
-            raise ValueError(f"{path}: field {field!r} must hold numbers, but {field}{where} = {item!r}")
-
-    check(value, 0, "")
-    return np.array(value, dtype=np.float64).reshape(shape)
-
-
-def _read_json(path: Path) -> dict[str, Any]:
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ValueError(f"{path}: cannot read the file ({exc})") from exc
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{path}: unreadable JSON ({exc})") from exc
-    if not isinstance(data, dict):
-        raise ValueError(f"{path}: the top level must be a JSON object with the game's fields, "
-                         f"got {type(data).__name__}")
-    _check_header(data, path)
-    fields = _names_fields(data, path)
-    gamma = data["gamma"]
-    if isinstance(gamma, bool) or not isinstance(gamma, int | float):
-        raise ValueError(f"{path}: field 'gamma' must be a number, got {gamma!r}")
-    fields["gamma"] = float(gamma)
-    fields["rewards"] = _nested(data["rewards"], "rewards", path)
-    fields["transitions"] = _nested(data["transitions"], "transitions", path)
-    initial = data["initial"]
-    if initial == "uniform":
-        if fields["rewards"].ndim < 2 or fields["rewards"].shape[1] == 0:
-            raise ValueError(f"{path}: field 'initial' is \"uniform\" but 'rewards' gives no state count")
-        n_states = fields["rewards"].shape[1]
-        fields["initial"] = np.full(n_states, 1.0 / n_states)
-    elif isinstance(initial, str):
-        raise ValueError(f"{path}: field 'initial' must be a list of numbers or \"uniform\", got {initial!r}")
-    else:
-        fields["initial"] = _nested(initial, "initial", path)
-    return fields
-
-
-def _read_npz(path: Path) -> dict[str, Any]:
-    try:
-        with np.load(path, allow_pickle=False) as npz:
-            arrays = {key: npz[key] for key in npz.files}
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-        raise ValueError(f"{path}: unreadable npz file ({exc})") from exc
-    if "meta" not in arrays:
-        raise ValueError(f"{path}: missing field 'meta' (the JSON header of an .npz game)")
-    meta_arr = arrays.pop("meta")
-    if meta_arr.shape != () or meta_arr.dtype.kind != "U":
-        raise ValueError(f"{path}: field 'meta' must be a 0-d string array holding JSON")
-    try:
-        meta = json.loads(str(meta_arr))
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{path}: field 'meta' is unreadable JSON ({exc})") from exc
-    if not isinstance(meta, dict):
-        raise ValueError(f"{path}: field 'meta' must hold a JSON object")
-    data: dict[str, Any] = dict(meta)
-    for key in ("gamma", "initial", "rewards", "transitions"):
-        if key in data:
-            raise ValueError(f"{path}: field {key!r} must be an array of the npz file, not part of 'meta'")
-        if key in arrays:
-            data[key] = arrays.pop(key)
-    if arrays:
-        data.update(arrays)  # reported as unknown fields by _check_header
-    _check_header(data, path)
-    fields = _names_fields(data, path)
-    for key in ("gamma", "initial", "rewards", "transitions"):
-        arr = data[key]
-        if arr.dtype.kind not in "iuf":
-            raise ValueError(f"{path}: field {key!r} must be a numeric array, got dtype {arr.dtype}")
-    gamma = data["gamma"]
-    if gamma.shape != ():
-        raise ValueError(f"{path}: field 'gamma' must be a 0-d array, got shape {gamma.shape}")
-    fields["gamma"] = float(gamma)
-    for key in ("initial", "rewards", "transitions"):
-        fields[key] = data[key]
-    return fields

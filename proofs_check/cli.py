@@ -1,8 +1,9 @@
 """``are-ref check``: the audit from the command line (a thin layer over :func:`proofs_check.run_audit`).
 
-The lead's ``are_ref.cli`` wires it in with ``add_check_parser(subparsers)``; ``run_check(args)`` returns the
-exit status: 0 when the audit ran (whatever the verdicts), 1 when a check raised (recorded as inconclusive),
-2 on bad input (an unknown claim id, a bad ``--json`` path), with one line naming the problem.
+``are_ref.cli`` adds it through the entry-point group ``are_ref.commands``
+(``check = "proofs_check.cli:add_check_parser"`` in ``pyproject.toml``); ``run_check(args)`` returns the exit
+status: 0 when the audit ran (whatever the verdicts), 1 when a check raised (recorded as inconclusive), 2 on bad
+input (an unknown claim id, a bad ``--json`` path), with one line naming the problem.
 """
 
 from __future__ import annotations
@@ -39,8 +40,7 @@ def add_check_parser(subparsers: Any) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
         "check",
         help="numerical audit of the paper's formal claims (writes DIR/audit.md, counterexample games)",
-        description="Test each formal claim of the paper by computation under each reading of its "
-        "definitions "
+        description="Test each formal claim of the paper by computation under each reading of its definitions "
         "and report a verdict (holds / equality / fails / inconclusive) with evidence.",
     )
     p.add_argument("--quick", action="store_true", help="the small version (well under 2 minutes on 2 cores)")
@@ -93,12 +93,12 @@ def run_check(args: argparse.Namespace) -> int:
     print(format_table(report.verdicts))
     print(f"\n{len(report.verdicts)} verdicts in {report.runtime_s:.1f} s; report: {report.markdown_path}")
     if json_path is not None:
-        from proofs_check.verdict import atomic_write_text
+        from are_ref.io import write_atomic
 
         records = [
             {k: r[k] for k in ("claim", "reading", "verdict", "evidence", "counterexample")}
             for r in (v.to_record() for v in report.verdicts)
         ]
-        atomic_write_text(json_path, json.dumps(records, indent=2) + "\n")
+        write_atomic(json_path, json.dumps(records, indent=2) + "\n")
         print(f"records: {json_path}")
     return 1 if report.errors else 0

@@ -18,11 +18,13 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
+
+# The project's one atomic writer (path first; fsync; the umask's mode), under the name the audit's modules use.
+from are_ref.io import write_atomic as atomic_write_text
 
 __all__ = [
     "VERDICTS",
@@ -94,24 +96,6 @@ def verdict_from_record(record: dict[str, Any]) -> Verdict:
         detail=record.get("detail", ""),
         counterexample=record.get("counterexample"),
     )
-
-
-def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
-    """Write ``text`` to ``path`` atomically: a temporary file in the same folder, then ``os.replace``."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=p.parent, prefix=f".{p.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp creates 0600; the report is for everyone to read
-        os.replace(tmp, p)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def write_records(path: str | os.PathLike[str], verdicts: Iterable[Verdict]) -> None:

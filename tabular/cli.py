@@ -1,12 +1,12 @@
 """The ``are-ref solve`` command: compute and certify an ARE of a game file or a built-in game.
 
-A thin layer over :func:`tabular.are.solve_are`. The main CLI (``are_ref/cli.py``) wires it in with::
+A thin layer over :func:`tabular.are.solve_are`. The main CLI (``are_ref/cli.py``) adds it through the
+entry-point group ``are_ref.commands`` (``solve = "tabular.cli:add_solve_parser"`` in ``pyproject.toml``)::
 
     add_solve_parser(subparsers)   # then args.func(args) runs run_solve
 
-Exit codes: 0 converged (certified ARE within ``--tol``), 1 solved but not converged (the certificate
-is printed
-all the same), 2 bad input (game file, builtin parameters or specification), with a one-line message.
+Exit codes: 0 converged (certified ARE within ``--tol``), 1 solved but not converged (the certificate is printed all
+the same), 2 bad input (game file, builtin parameters or specification), with a one-line message.
 """
 
 from __future__ import annotations
@@ -14,13 +14,13 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from are_ref import games
 from are_ref.game import Game
+from are_ref.io import write_atomic
 from are_ref.spec import FAMILIES, STRUCTURES, UncertaintySpec
 from tabular.are import METHODS, AREResult, solve_are
 
@@ -158,8 +158,7 @@ def run_solve(args: argparse.Namespace) -> int:
     print(_certificate(game, result, args.tol))
     if args.json:
         try:
-            Path(args.json).write_text(json.dumps(_to_json(game, spec, result), indent=1) + "\n",
-                                       encoding="utf-8")
+            write_atomic(args.json, json.dumps(_to_json(game, spec, result), indent=1) + "\n")
         except OSError as exc:
             print(f"are-ref solve: error: cannot write {args.json}: {exc}", file=sys.stderr)
             return 2

@@ -1,4 +1,8 @@
-"""The tabular section of ``are-ref demo``: certified AREs of built-in games under each structure and family."""
+"""The tabular section of ``are-ref demo``: certified AREs of built-in games under each structure and family.
+
+Registered with the demo through the entry-point group ``are_ref.demo_sections`` (``pyproject.toml``), so that
+:mod:`are_ref.demo` runs it without importing this package.
+"""
 
 from __future__ import annotations
 
@@ -8,6 +12,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from are_ref import games
+from are_ref.io import markdown_table
 from are_ref.spec import FAMILIES, STRUCTURES, UncertaintySpec
 from tabular.are import solve_are
 
@@ -51,8 +56,6 @@ def _values(initial: np.ndarray, values: np.ndarray) -> str:
 
 def demo_section(quick: bool = False) -> str:
     """Markdown for the demo report (and printed by ``are-ref demo``)."""
-    from are_ref.demo import markdown_table
-
     names = ["matching_pennies"] if quick else ["matching_pennies", "biased_rps"]
     header, rows = comparison_rows(names)
     return (

@@ -3,12 +3,17 @@
 from __future__ import annotations
 
 import json
+import sys
+import types
+from importlib.metadata import EntryPoint
 from pathlib import Path
+from typing import Any
 
 import pytest
 
+import are_ref.cli as cli
 from are_ref import games, load_game
-from are_ref.cli import build_parser, main, parse_params
+from are_ref.cli import COMMAND_GROUP, build_parser, main, parse_params
 
 
 def test_game_describes_builtin(capsys: pytest.CaptureFixture[str]) -> None:
@@ -83,3 +88,41 @@ def test_demo_writes_report(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
     assert "Nature's worst case" in text and "robust stage game" in text
     results = json.loads((tmp_path / "results.json").read_text())
     assert {"worst_case", "stage"} <= set(results)
+
+
+def _fake_commands(monkeypatch: pytest.MonkeyPatch, values: dict[str, str]) -> None:
+    module = types.ModuleType("fake_are_ref_commands")
+
+    def add(subparsers: Any) -> None:
+        p = subparsers.add_parser("hello", help="a registered subcommand")
+        p.set_defaults(func=lambda args: 0)
+
+    module.add = add  # type: ignore[attr-defined]
+    monkeypatch.setitem(sys.modules, "fake_are_ref_commands", module)
+    eps = [EntryPoint(name, value, COMMAND_GROUP) for name, value in values.items()]
+
+    def fake_entry_points(*, group: str) -> list[EntryPoint]:
+        return eps if group == COMMAND_GROUP else []
+
+    monkeypatch.setattr(cli, "entry_points", fake_entry_points)
+
+
+def test_subcommands_come_from_the_entry_point_group(monkeypatch: pytest.MonkeyPatch,
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    """are_ref.cli adds what the group registers: a loadable entry adds its subcommand, one whose optional extra is
+    missing is listed as unavailable (exit 2, naming the extra), one of a project package absent from this checkout
+    is left out."""
+    _fake_commands(monkeypatch, {"hello": "fake_are_ref_commands:add", "needs": "no_such_extra_pkg_xyz.cli:add",
+                                 "gone": "deep.no_such_module:add"})
+    sub = next(a for a in build_parser()._actions if a.__class__.__name__ == "_SubParsersAction")
+    assert list(sub.choices) == ["game", "demo", "hello", "needs"]  # type: ignore[attr-defined]
+    assert main(["hello"]) == 0
+    assert main(["needs"]) == 2
+    assert "no_such_extra_pkg_xyz" in capsys.readouterr().err
+
+
+def test_help_lists_every_subcommand_of_the_installed_project() -> None:
+    """The installed entry points (pyproject.toml) give the umbrella command all of its subcommands."""
+    sub = next(a for a in build_parser()._actions if a.__class__.__name__ == "_SubParsersAction")
+    expected = {"game", "demo", "solve", "check", "train", "crossval", "sweep", "report"}
+    assert expected <= set(sub.choices), "reinstall the project (pip install --no-deps -e .) for new entry points"  # type: ignore[attr-defined]

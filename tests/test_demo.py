@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import sys
+import types
+from importlib.metadata import EntryPoint
 from pathlib import Path
 
-import numpy as np
+import pytest
 
-from are_ref.demo import inner_table, markdown_table, stage_table, write_atomic
+import are_ref.demo as demo
+from are_ref.demo import SECTION_GROUP, demo_sections, inner_table, run_demo, stage_table
 
 
 def test_inner_table_is_monotone_and_certified() -> None:
@@ -31,15 +35,32 @@ def test_stage_table_mixing_beats_pure() -> None:
     assert any(r[3] > r[4] + 1e-3 for r in rows if r[1] > 0)
 
 
-def test_write_atomic_replaces_whole_file(tmp_path: Path) -> None:
-    target = tmp_path / "sub" / "r.md"
-    write_atomic(target, "one")
-    write_atomic(target, "two")
-    assert target.read_text() == "two"
-    assert [p.name for p in target.parent.iterdir()] == ["r.md"]
+def _fake_sections(monkeypatch: pytest.MonkeyPatch, eps: list[EntryPoint]) -> None:
+    module = types.ModuleType("fake_demo_sections")
+    module.section = lambda quick=False: f"## 3. A registered section (quick={quick})"  # type: ignore[attr-defined]
+    monkeypatch.setitem(sys.modules, "fake_demo_sections", module)
+
+    def fake_entry_points(*, group: str) -> list[EntryPoint]:
+        return [ep for ep in eps if ep.group == group]
+
+    monkeypatch.setattr(demo, "entry_points", fake_entry_points)
 
 
-def test_markdown_table_shape() -> None:
-    text = markdown_table(["a", "b"], [[1, 0.5], ["x", np.float64(2.0)]])
-    lines = text.splitlines()
-    assert len(lines) == 4 and lines[1] == "|---|---|"
+def test_the_demo_runs_the_registered_sections_only(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The demo's third part comes from the entry-point group, not from an import of tabular: a registered section
+    is run with ``quick``, one whose package is absent is left out, another group is not read."""
+    _fake_sections(monkeypatch, [
+        EntryPoint("fake", "fake_demo_sections:section", SECTION_GROUP),
+        EntryPoint("absent", "no_such_package_of_are_ref:section", SECTION_GROUP),
+        EntryPoint("other", "fake_demo_sections:section", "some.other.group"),
+    ])
+    assert [name for name, _ in demo_sections()] == ["fake"]
+    text = run_demo(tmp_path, quick=True).read_text(encoding="utf-8")
+    assert "## 3. A registered section (quick=True)" in text
+    assert text.index("robust stage game") < text.index("## 3.")
+
+
+def test_the_demo_without_registered_sections(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    _fake_sections(monkeypatch, [])
+    text = run_demo(tmp_path, quick=True).read_text(encoding="utf-8")
+    assert "Nature's worst case" in text and "## 3." not in text
