@@ -22,6 +22,7 @@ from typing import Any
 import pytest
 
 from deep.sweep.cli import main
+from deep.sweep.cluster import local_ray_env, start_local_ray
 from deep.sweep.config import SweepConfig, load_config, parse_config
 from deep.sweep.runfns import decomposition_run, make_train_config, train_run
 from deep.sweep.runner import (
@@ -33,6 +34,7 @@ from deep.sweep.runner import (
     run_sweep,
 )
 from deep.sweep.testing import fake_run
+from deep.sweep.worker import RunFolderError
 
 ray = pytest.importorskip("ray")
 
@@ -44,13 +46,20 @@ RESUMABLE = "deep.sweep.testing:resumable_fake_run"
 
 @pytest.fixture(scope="module")
 def local_ray(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
-    """One local Ray with 2 CPUs for the module (run_sweep reuses an initialised Ray and leaves it running)."""
-    os.environ["RAY_AUTH_MODE"] = "disabled"
+    """One local Ray with 2 CPUs for the module (run_sweep reuses an initialised Ray and leaves it running).
+
+    Started as the engine starts its own: ``ray`` is imported already (above), so the authentication mode it read
+    then stays, and :func:`start_local_ray` gives client and cluster one token (Ray 2.61 enables token
+    authentication; setting ``RAY_AUTH_MODE=disabled`` after ``import ray`` made every test error in ray.init).
+    """
+    saved = dict(os.environ)
     base = tmp_path_factory.mktemp("ray")
     tmp = ray_temp_dir(base)
-    ray.init(num_cpus=2, include_dashboard=False, _temp_dir=str(tmp), log_to_driver=False, logging_level="ERROR")
+    start_local_ray(tmp, num_cpus=2, logging_level="ERROR")
     yield
     ray.shutdown()
+    os.environ.clear()
+    os.environ.update(saved)
     if tmp.parent == Path("/tmp"):
         shutil.rmtree(tmp, ignore_errors=True)
 
@@ -219,7 +228,9 @@ def test_interrupted_sweep_resumes(local_ray: None, tmp_path: Path) -> None:
             time.sleep(0.2)
         else:
             pytest.fail("the sweep did not reach the hanging run in time")
-        assert any(ray_temp_dir(out).glob("session_*"))
+        assert any((ray_temp_dir(out) / "ray").glob("session_*"))
+        # Ray makes its temp root 0777; the engine's folder around it stays private
+        assert ray_temp_dir(out).stat().st_mode & 0o777 == 0o700
         proc.send_signal(signal.SIGINT)
         output, _ = proc.communicate(timeout=60)
     finally:
@@ -299,8 +310,45 @@ def test_ray_temp_dir_respects_socket_path_limits(tmp_path: Path) -> None:
     fallback = ray_temp_dir(long_dir)
     assert fallback.parent == Path("/tmp") and fallback.name.startswith("ray-")
     assert fallback == ray_temp_dir(long_dir) and fallback != ray_temp_dir(tmp_path / ("y" * 80))
-    worst = str(fallback) + "/session_2026-12-12_19-48-27_070628_4194304/sockets/plasma_store.10"
+    worst = str(fallback) + "/ray/session_2026-12-12_19-48-27_070628_4194304/sockets/plasma_store.10"
     assert len(worst.encode()) <= 107
+    at_limit = Path("/tmp") / ("z" * (107 - 71 - len("/tmp/") - len("/ray_tmp")))
+    assert ray_temp_dir(at_limit) == at_limit / "ray_tmp"
+    assert len((str(at_limit / "ray_tmp") + worst[len(str(fallback)) :]).encode()) == 107
+    assert ray_temp_dir(Path(str(at_limit) + "z")).parent == Path("/tmp")
+
+
+def test_local_ray_env_gives_a_token_and_never_changes_the_mode(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A local Ray in token mode (Ray's default) gets a fresh token unless the user has one; nothing is written to
+    ~/.ray; RAY_AUTH_MODE is never set or changed."""
+    monkeypatch.setenv("HOME", str(tmp_path))
+    for var in ("RAY_AUTH_MODE", "RAY_AUTH_TOKEN", "RAY_AUTH_TOKEN_PATH"):
+        monkeypatch.delenv(var, raising=False)
+    added = local_ray_env()
+    assert len(added["RAY_AUTH_TOKEN"]) == 64 and os.environ["RAY_AUTH_TOKEN"] == added["RAY_AUTH_TOKEN"]
+    assert "RAY_AUTH_MODE" not in os.environ and not (tmp_path / ".ray").exists()
+    assert "RAY_AUTH_TOKEN" not in local_ray_env()  # the token of this process is kept
+    monkeypatch.delenv("RAY_AUTH_TOKEN")
+    (tmp_path / ".ray").mkdir()
+    (tmp_path / ".ray" / "auth_token").write_text("f" * 64)
+    assert "RAY_AUTH_TOKEN" not in local_ray_env()  # the user's token file is Ray's to read
+    (tmp_path / ".ray" / "auth_token").unlink()
+    monkeypatch.setenv("RAY_AUTH_MODE", "disabled")
+    assert "RAY_AUTH_TOKEN" not in local_ray_env() and os.environ["RAY_AUTH_MODE"] == "disabled"
+    monkeypatch.setenv("RAY_AUTH_MODE", "token")
+    assert "RAY_AUTH_TOKEN" in local_ray_env() and os.environ["RAY_AUTH_MODE"] == "token"
+
+
+def test_a_run_folder_the_worker_cannot_write_fails_saying_what_is_needed(tmp_path: Path) -> None:
+    spec = {"run_id": "r", "params": {"env": "simple_spread", "algo": "are_ac", "seed": 1}}
+    with pytest.raises(RunFolderError, match="filesystem that every node shares"):
+        execute_run(fake_run, spec, tmp_path / "not-there" / "r", 1)
+    blocker = tmp_path / "file"
+    blocker.write_text("a file where the run folder's parent should be")
+    with pytest.raises(RunFolderError, match=r"cannot be written on host .*--out"):
+        execute_run(fake_run, spec, blocker / "r", 1)
 
 
 @dataclasses.dataclass

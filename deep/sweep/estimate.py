@@ -26,8 +26,18 @@ from typing import Any
 
 from deep.envs import DEFAULT_EPISODE_LENGTH as ENV_DEFAULT_EPISODE_LENGTH
 from deep.sweep.config import RunSpec, SweepConfig
+from deep.sweep.runfns import resolve_run_fn, training_steps
 
-__all__ = ["CostEstimate", "CostRow", "DEFAULT_EPISODE_LENGTH", "Throughput", "estimate_cost", "load_throughput"]
+__all__ = [
+    "CostEstimate",
+    "CostRow",
+    "DEFAULT_EPISODE_LENGTH",
+    "Throughput",
+    "estimate_cost",
+    "load_throughput",
+    "run_steps",
+    "training_steps",
+]
 
 #: Episode length of a run without an ``episode_length`` parameter: Table 2's 50 steps, the default of every
 #: environment of :func:`deep.envs.make_env`.
@@ -164,21 +174,6 @@ class CostEstimate:
         return "\n".join(lines)
 
 
-def training_steps(params: Mapping[str, Any], defaults: Mapping[str, Any] | None = None) -> int:
-    """T · (E + M · (⌊E / K⌋ + 1)) environment steps of a training run (see the module docstring).
-
-    ``defaults`` fill what ``params`` does not set (the run function's, e.g. TrainConfig's); ValueError without
-    ``episodes``.
-    """
-    p = {**(defaults or {}), **params}
-    if p.get("episodes") is None:
-        raise ValueError("the estimate needs an 'episodes' parameter")
-    length = int(p.get("episode_length") or DEFAULT_EPISODE_LENGTH)
-    episodes = int(p["episodes"])
-    every, per_eval = int(p.get("eval_every") or 0), int(p.get("eval_episodes") or 0)
-    return length * (episodes + per_eval * ((episodes // every if every > 0 else 0) + 1))
-
-
 def run_steps(spec: RunSpec, run_fn: Any = None) -> int:
     """Environment steps of one run: the run function's ``env_steps(params)`` when it has one, else
     :func:`training_steps` of its parameters."""
@@ -192,8 +187,6 @@ def run_steps(spec: RunSpec, run_fn: Any = None) -> int:
 def estimate_cost(config: SweepConfig, throughput: Throughput, run_fn: Any = None) -> CostEstimate:
     """The cost of every run of ``config`` at ``throughput``; steps counted by ``run_fn`` (a run function, its
     ``"module:function"`` path, or None: the config's, else the default) when it knows how."""
-    from deep.sweep.runner import resolve_run_fn
-
     fn = resolve_run_fn(run_fn if run_fn is not None else config.run_fn)
     acc: dict[tuple[str, str], list[float]] = {}
     for spec in config.runs:

@@ -1,13 +1,22 @@
-"""Run functions of the sweep engine for the project's own programs (imported lazily: torch only in workers).
+"""Run functions: what one run of a sweep is, how a sweep names one, and the project's own (torch only in workers).
+
+A run function is ``fn(params, run_dir) -> summary`` (:class:`RunFn`), optionally with ``check(params)``
+(ValueError naming a parameter it cannot take, called before any run starts), ``resumable = True`` and
+``env_steps(params)`` (for ``--estimate``); :func:`resolve_run_fn` turns a ``"module:function"`` path (or None,
+the default) into one. The engine (:mod:`deep.sweep.runner`) and the estimate (:mod:`deep.sweep.estimate`) both
+import from here; this module imports neither.
 
 - :data:`train_run` (the default): one ``deep.train.train(TrainConfig(...))`` run per sweep run, resumed from
   deep.train's checkpoint when an earlier attempt died; its ``metrics.csv`` feeds Table 1 and Figs. 2–5, 8.
 - :data:`decomposition_run`: one ``deep.decomposition.run_decomposition(...)`` analysis (§4.4) per sweep run
   (an environment and a seed); its ``decomposition.json`` feeds Figs. 6–7.
 
-Each is ``fn(params, run_dir) -> summary`` with ``check(params)`` (ValueError naming a parameter it cannot take,
-called before any run starts), ``resumable = True`` and ``env_steps(params)`` (for ``--estimate``); see
-:mod:`deep.sweep.runner`.
+Both import their programs (``deep.train``, ``deep.decomposition``) when first called, so that the driver and the
+estimate need no torch.
+
+Steps of a training run (:func:`training_steps`, for the estimate): with E = ``episodes``, T = ``episode_length``
+and deep.train's evaluation of M = ``eval_episodes`` episodes every K = ``eval_every`` training episodes and once
+after the last (K = 0: only then), steps = T · (E + M · (⌊E / K⌋ + 1)).
 """
 
 from __future__ import annotations
@@ -18,12 +27,66 @@ import inspect
 import shutil
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from deep.envs import DEFAULT_EPISODE_LENGTH
-from deep.sweep.estimate import training_steps
 
-__all__ = ["DecompositionRun", "TrainRun", "decomposition_run", "make_train_config", "train_run"]
+__all__ = [
+    "DEFAULT_RUN_FN",
+    "DecompositionRun",
+    "RunFn",
+    "TrainRun",
+    "decomposition_run",
+    "make_train_config",
+    "resolve_run_fn",
+    "train_run",
+    "training_steps",
+]
+
+#: The run function of a sweep that names none.
+DEFAULT_RUN_FN = "deep.sweep.runfns:train_run"
+
+
+class RunFn(Protocol):
+    """``run_fn(params, run_dir) -> summary``, optionally with ``check(params)`` and ``resumable``; see the module
+    docstring and :mod:`deep.sweep.runner`."""
+
+    def __call__(self, params: dict[str, Any], run_dir: Path, /) -> Mapping[str, Any] | None: ...
+
+
+def resolve_run_fn(run_fn: RunFn | str | None) -> RunFn:
+    """A run function from a callable, a ``"module:function"`` path, or None (:data:`train_run`)."""
+    if run_fn is None:
+        return train_run
+    if callable(run_fn):
+        return run_fn
+    if not isinstance(run_fn, str) or run_fn.count(":") != 1:
+        raise ValueError(f"run function must be 'module:function', got {run_fn!r}")
+    module_name, attr = run_fn.split(":")
+    try:
+        obj = getattr(importlib.import_module(module_name), attr)
+    except (ImportError, AttributeError) as err:
+        raise ValueError(f"run function {run_fn!r} cannot be imported: {err}") from err
+    if not callable(obj):
+        raise ValueError(f"run function {run_fn!r} is not callable")
+    fn: RunFn = obj
+    return fn
+
+
+def training_steps(params: Mapping[str, Any], defaults: Mapping[str, Any] | None = None) -> int:
+    """T · (E + M · (⌊E / K⌋ + 1)) environment steps of a training run (see the module docstring).
+
+    ``defaults`` fill what ``params`` does not set (the run function's, e.g. TrainConfig's); ``episode_length``
+    defaults to the environments' :data:`deep.envs.DEFAULT_EPISODE_LENGTH` (Table 2's 50). ValueError without
+    ``episodes``.
+    """
+    p = {**(defaults or {}), **params}
+    if p.get("episodes") is None:
+        raise ValueError("the estimate needs an 'episodes' parameter")
+    length = int(p.get("episode_length") or DEFAULT_EPISODE_LENGTH)
+    episodes = int(p["episodes"])
+    every, per_eval = int(p.get("eval_every") or 0), int(p.get("eval_episodes") or 0)
+    return length * (episodes + per_eval * ((episodes // every if every > 0 else 0) + 1))
 
 
 _OUT_FIELDS = ("out", "out_dir", "output_dir", "run_dir", "logdir", "log_dir")
@@ -154,7 +217,7 @@ class TrainRun:
         make_train_config(config_cls, params, Path("unused"))
 
     def env_steps(self, params: Mapping[str, Any]) -> int:
-        """:func:`deep.sweep.estimate.training_steps` with TrainConfig's defaults for what the run does not set."""
+        """:func:`training_steps` with TrainConfig's defaults for what the run does not set."""
         try:
             config_cls, _ = _train_api()
         except ValueError:

@@ -14,7 +14,9 @@ after a hash of the parameters, so the retry of the same run behaves.
 
     are-ref sweep configs/smoke.toml --run-fn deep.sweep.testing:fake_run --out /tmp/smoke
 
-:data:`resumable_fake_run` is the same as a resumable run function (see :mod:`deep.sweep.runner`).
+:data:`resumable_fake_run` is the same as a resumable run function (see :mod:`deep.sweep.runner`), and
+:data:`checkpointed_fake_run` a resumable run that takes time: ``steps`` steps of ``step_s`` seconds, a
+``checkpoint.json`` after each, continued from it by a retry (for killing nodes and drivers mid-run).
 """
 
 from __future__ import annotations
@@ -31,7 +33,15 @@ from typing import Any
 
 from deep.envs import NOISE_LEVELS
 
-__all__ = ["METRIC_COLUMNS", "ResumableFakeRun", "fake_run", "resumable_fake_run", "synthetic_return"]
+__all__ = [
+    "METRIC_COLUMNS",
+    "CheckpointedFakeRun",
+    "ResumableFakeRun",
+    "checkpointed_fake_run",
+    "fake_run",
+    "resumable_fake_run",
+    "synthetic_return",
+]
 
 METRIC_COLUMNS = ("episode", "charts/episodic_return", "eval/return", "losses/critic_0")
 _ALGO_BASE = {"are_ac": 2.0, "rmaddpg": 1.5, "m3ddpg": 1.2, "maddpg": 1.0, "gum": 1.4, "eom": 1.1, "iom": 1.3}
@@ -120,3 +130,30 @@ class ResumableFakeRun:
 
 #: The instance Ray workers import (``deep.sweep.testing:resumable_fake_run``).
 resumable_fake_run = ResumableFakeRun()
+
+
+class CheckpointedFakeRun:
+    """A resumable run with checkpoints: ``steps`` steps (default 10) of ``step_s`` seconds (default 0.2), each
+    recorded in ``checkpoint.json`` (the step reached) and appended to ``steps.log`` (step, pid); a retry that finds
+    the checkpoint continues after it. Then :func:`fake_run`'s files. The summary has ``resumed_from`` (the step
+    the attempt started after, 0 for a fresh start) and ``steps``."""
+
+    resumable = True
+
+    def __call__(self, params: dict[str, Any], run_dir: Path) -> dict[str, Any]:
+        steps = int(params.get("steps", 10))
+        step_s = float(params.get("step_s", 0.2))
+        checkpoint = run_dir / "checkpoint.json"
+        start = int(json.loads(checkpoint.read_text())["step"]) if checkpoint.exists() else 0
+        for step in range(start + 1, steps + 1):
+            time.sleep(step_s)
+            with (run_dir / "steps.log").open("a") as fh:
+                fh.write(f"{step} {os.getpid()}\n")
+            tmp = run_dir / ".checkpoint.json.tmp"
+            tmp.write_text(json.dumps({"step": step}))
+            os.replace(tmp, checkpoint)
+        return {**fake_run(params, run_dir), "resumed_from": start, "steps": steps}
+
+
+#: The instance Ray workers import (``deep.sweep.testing:checkpointed_fake_run``).
+checkpointed_fake_run = CheckpointedFakeRun()
