@@ -3,8 +3,8 @@
 =====================  ========================  ========================================================
 registry name          mpe2 module               agents (the paper's counts, Appendix B.1)
 =====================  ========================  ========================================================
-``simple_spread``      ``simple_spread_v3``      cooperative navigation: 3 agents, 3 landmarks (N=3)
-``simple_tag``         ``simple_tag_v3``         predator-prey: 1 slower adversary, 3 faster good agents,
+``simple_spread``      ``simple_spread_v4``      cooperative navigation: 3 agents, 3 landmarks (N=3)
+``simple_tag``         ``simple_tag_v4``         predator-prey: 1 slower adversary, 3 faster good agents,
                                                  2 obstacles (num_adversaries=1, num_good=3: mpe2's
                                                  defaults are the reverse, 3 adversaries and 1 good agent)
 ``simple_push``        ``simple_push_v3``        keep-away: 1 adversary, 1 agent (B.1.3 says 1 landmark;
@@ -65,9 +65,9 @@ class MPEScenario:
 
 
 MPE_SCENARIOS: dict[str, MPEScenario] = {
-    "simple_spread": MPEScenario("simple_spread_v3", (("N", 3),), "cooperative navigation (B.1.1)"),
+    "simple_spread": MPEScenario("simple_spread_v4", (("N", 3),), "cooperative navigation (B.1.1)"),
     "simple_tag": MPEScenario(
-        "simple_tag_v3", (("num_good", 3), ("num_adversaries", 1), ("num_obstacles", 2)), "predator-prey (B.1.2)"
+        "simple_tag_v4", (("num_good", 3), ("num_adversaries", 1), ("num_obstacles", 2)), "predator-prey (B.1.2)"
     ),
     "simple_push": MPEScenario("simple_push_v3", (), "keep-away (B.1.3)"),
     "simple_adversary": MPEScenario("simple_adversary_v3", (("N", 2),), "physical deception (B.1.4)"),
