@@ -1,22 +1,41 @@
 # are-ref: the two commands of the README.
-#   make demo   creates .venv, installs, runs the main job on its built-in default
-#   make test   creates .venv if needed, runs ruff, mypy and the whole test suite
+#   make demo   creates .venv, installs exactly the lock file, runs the main job on its built-in default
+#   make test   creates .venv if needed, checks it against the lock, runs ruff, mypy, the layering check and the suite
+#   make lock   re-resolves requirements.lock from pyproject.toml (after changing a dependency or to take new releases)
 #
 # torch is pinned here and only here; it is installed before anything else so that no dependency pulls an
-# unpinned (multi-GB CUDA) build.
+# unpinned (multi-GB CUDA) build, and it is left out of the lock (the CPU build is a local wheel, +cpu).
 TORCH_PIN := torch==2.13.0
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
+LOCK := requirements.lock
 STAMP := $(VENV)/.are-ref-installed
+PIP := $(BIN)/python -m pip --disable-pip-version-check
+EXTRAS := deep sweep dev plots
 
-.PHONY: demo test lint typecheck bench clean
+.PHONY: demo test lint typecheck bench clean lock check-lock
 
-$(STAMP): pyproject.toml Makefile
+$(STAMP): $(LOCK) pyproject.toml Makefile
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --disable-pip-version-check $(TORCH_PIN)
-	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[deep,sweep,dev,plots]'
+	$(PIP) install --quiet $(TORCH_PIN)
+	$(PIP) install --quiet --no-deps --require-hashes -r $(LOCK)
+	$(PIP) install --quiet --no-deps --no-build-isolation -e .
+	$(BIN)/python .ci/check_lock.py $(LOCK) $(TORCH_PIN)
 	touch $(STAMP)
+
+# Re-resolve the lock: every distribution of the full install (all extras), exact versions with hashes, for this
+# platform and Python. Run it after changing a dependency in pyproject.toml, or to move to today's releases (then
+# run make test). torch is held at TORCH_PIN (its CPU wheel) during the resolution and left out of the file.
+lock: $(STAMP)
+	echo '$(TORCH_PIN)+cpu' > $(VENV)/torch-constraint.txt
+	$(BIN)/uv pip compile pyproject.toml $(addprefix --extra ,$(EXTRAS)) --generate-hashes --no-emit-package torch \
+	  --find-links /opt/wheels -c $(VENV)/torch-constraint.txt --python-version 3.11 \
+	  --python-platform x86_64-manylinux_2_28 --custom-compile-command 'make lock' -o $(LOCK)
+
+# The venv against the lock: exact versions (pip freeze) and consistent dependencies (pip check).
+check-lock: $(STAMP)
+	$(BIN)/python .ci/check_lock.py $(LOCK) $(TORCH_PIN)
 
 demo: $(STAMP)
 	$(BIN)/are-ref demo --out runs/demo
@@ -30,7 +49,7 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(BIN)/mypy
 
-test: lint typecheck
+test: check-lock lint typecheck
 	$(BIN)/lint-imports
 	$(BIN)/python -m pytest -n auto
 
@@ -41,3 +60,17 @@ bench: $(STAMP)
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .mypy_cache .ruff_cache .hypothesis
+
+# External oracles for tests/test_external_oracles.py and benchmarks/bench_are.py: sgamesolver in its own
+# virtualenv (its sdist needs numpy at build time and Cython < 3, which a lock file cannot express; see
+# shared/notes/external-oracles.md). The tests skip, naming this target, when it is absent.
+ORACLES := .venv-oracles
+
+.PHONY: oracles
+oracles: $(ORACLES)/.installed
+
+$(ORACLES)/.installed:
+	test -x $(ORACLES)/bin/python || $(PYTHON) -m venv $(ORACLES)
+	$(ORACLES)/bin/python -m pip install --quiet --disable-pip-version-check numpy "cython<3" wheel "setuptools<70"
+	$(ORACLES)/bin/python -m pip install --quiet --disable-pip-version-check --no-build-isolation sgamesolver
+	touch $@
