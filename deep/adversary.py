@@ -1,6 +1,6 @@
 r"""Nature's perturbations, inside their uncertainty sets by construction (never by a penalty).
 
-Two kinds of sets occur in the deep learners (``docs/deep.md``, ``shared/design/formulation.md``):
+Two kinds of sets occur in the deep learners (``docs/deep.md``, ``docs/formulation.md``):
 
 **Categorical KL / entropy balls** (discrete actions, Eq. 8; finite next-state sets, Eq. 9). A perturbed
 distribution q of a nominal ν over n categories is the *Gibbs tilt* of a base measure m in the direction of the
@@ -11,14 +11,16 @@ adversary's scores z,
     q_\beta \propto m\, e^{\beta z}, \qquad \beta \ge 0 \text{ the largest with } \mathrm{KL}(q_\beta \| m) \le r,
 
 
-with (m, r) = (ν, ρ) for the ``kl`` family and (uniform, ρ + log n − H(ν)) for the ``entropy`` family, because
-H(ν) − H(q) ≤ ρ ⇔ KL(q ‖ u) ≤ ρ + log n − H(ν) (the identity :mod:`are_ref.worst_case` uses). KL(q_β ‖ m) is
-continuous and nondecreasing in β (d KL/dβ = β Var_{q_β}(z) ≥ 0), so :func:`kl_ball_tilt` finds β by a monotone search
-(float64, no gradient; a grid on log β refined eight times, up to the β at which the tilt is the vertex of the top
-scores to float64 precision — far out when the top scores are nearly tied) and returns the lower end of the final
-bracket: **KL(q ‖ m) ≤ r holds for every score vector** (up to the rounding of the returned float32 q, ~1e-7).
-Every point of the ball's boundary is some tilt (q = m e^{log(q/m)}),
-so nothing on the boundary — where a linear worst case lives — is out of reach. The set is exact at every step.
+with (m, r) = (ν, ρ) for the ``kl`` family and (uniform, ρ + log n − H(ν)) for the ``entropy`` family, because H(ν) −
+H(q) ≤ ρ ⇔ KL(q ‖ u) ≤ ρ + log n − H(ν). That reduction is :meth:`are_ref.sets.SetFamily.kl_ball` on numpy arrays; its
+torch twin, on log-probabilities and with H(ν) possibly a Monte Carlo estimate (Eq. 27), is :class:`TorchFamily` (one
+per family, :func:`torch_family`), the only place in :mod:`deep` that knows a family. KL(q_β ‖ m) is continuous and
+nondecreasing in β (d KL/dβ = β Var_{q_β}(z) ≥ 0), so :func:`kl_ball_tilt` finds β by a monotone search (float64, no
+gradient; a grid on log β refined eight times, up to the β at which the tilt is the vertex of the top scores to float64
+precision — far out when the top scores are nearly tied) and returns the lower end of the final bracket: **KL(q ‖ m) ≤ r
+holds for every score vector** (up to the rounding of the returned float32 q, ~1e-7). Every point of the ball's boundary
+is some tilt (q = m e^{log(q/m)}), so nothing on the boundary — where a linear worst case lives — is out of reach. The
+set is exact at every step.
 
 **Gradient.** On the boundary β = β(z) is a function of the scores (KL(q_{β(z)}(z) ‖ m) = r; the tilt is invariant to
 the scale of z), so the gradient of an objective c·q that treats β as a constant (the *fixed-β* gradient
@@ -65,14 +67,22 @@ outputs both perturbations jointly with no conditioning.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import torch
 from torch import nn
 
+from are_ref.sets import SetFamily, get_family
 from deep.nets import LoopMLP, StackedMLP, make_multi_mlp
 
 __all__ = [
     "NatureNets",
+    "TorchFamily",
+    "register_torch_family",
+    "torch_family",
+    "torch_families",
+    "unregister_torch_family",
     "categorical_kl",
     "entropy_ball",
     "gaussian_ball_shift",
@@ -138,6 +148,116 @@ def entropy_ball(entropy: torch.Tensor, rho: float, valid: torch.Tensor) -> tupl
     log_u = torch.where(valid, -torch.log(count).unsqueeze(-1), torch.full_like(valid, -math.inf, dtype=entropy.dtype))
     radius = torch.clamp(rho + torch.log(count) - entropy, min=0.0)
     return log_u, radius
+
+
+#: H(ν) on demand: called only by a family whose ball needs the nominal's entropy (an estimate costs samples).
+EntropyOf = Callable[[], torch.Tensor]
+
+#: A family's KL ball on log-probabilities: (log ν (..., n), ρ, valid (..., n), H(ν) on demand) → (log m, r).
+TorchBall = Callable[[torch.Tensor, float, torch.Tensor, EntropyOf | None], tuple[torch.Tensor, torch.Tensor]]
+
+
+def _exact_entropy(log_nominal: torch.Tensor) -> torch.Tensor:
+    p = log_nominal.exp()
+    return -torch.where(p > 0, p * log_nominal, torch.zeros_like(p)).sum(dim=-1)
+
+
+def _kl_ball_of_kl(log_nominal: torch.Tensor, rho: float, valid: torch.Tensor,
+                   entropy: EntropyOf | None) -> tuple[torch.Tensor, torch.Tensor]:
+    """kl: the ball itself, m = ν and r = ρ."""
+    radius = torch.full(log_nominal.shape[:-1], rho, dtype=log_nominal.dtype, device=log_nominal.device)
+    return log_nominal, radius
+
+
+def _kl_ball_of_entropy(log_nominal: torch.Tensor, rho: float, valid: torch.Tensor,
+                        entropy: EntropyOf | None) -> tuple[torch.Tensor, torch.Tensor]:
+    """entropy: m = the uniform over ``valid``, r = max(0, ρ + log n − H(ν)) (:func:`entropy_ball`)."""
+    h = entropy() if entropy is not None else _exact_entropy(log_nominal)
+    return entropy_ball(h, rho, valid)
+
+
+@dataclass(frozen=True)
+class TorchFamily:
+    """The torch twin of one :class:`are_ref.sets.SetFamily`: the same set as a KL ball (log m, r), on tensors.
+
+    Attributes:
+        name: the family's registry name (:func:`are_ref.sets.get_family`).
+        ball: the reduction (``TorchBall``); :meth:`kl_ball` calls it.
+    """
+
+    name: str
+    ball: TorchBall
+
+    @property
+    def core(self) -> SetFamily:
+        """The numpy family this twins (its exact solvers and its flags)."""
+        return get_family(self.name)
+
+    @property
+    def anchored(self) -> bool:
+        """Whether the ball's base is the nominal itself (:attr:`are_ref.sets.SetFamily.base_is_nominal`): then
+        KL(q ‖ ν) ≤ ρ is the set (logged as ``sets/*_kl``), and the family has a Gaussian form (a mean shift of
+        the nominal Gaussian, :func:`gaussian_ball_shift`) — an unanchored one is ill-posed for Gaussians."""
+        return bool(self.core.base_is_nominal)
+
+    def kl_ball(self, log_nominal: torch.Tensor, rho: float, valid: torch.Tensor, *,
+                entropy: EntropyOf | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """The set U(ν, ρ) as the KL ball {q : KL(q ‖ m) ≤ r}: returns log m (..., n) and r (...,).
+
+        ``log_nominal`` (..., n) is log ν (−inf off the support); ``valid`` (..., n) marks the categories that
+        exist (padding excluded); ``entropy``, when given, returns H(ν) (...,) for the families that need it —
+        the Monte Carlo estimate of Eq. 27, say — and is not called otherwise (default: the exact H(ν)).
+        """
+        return self.ball(log_nominal, rho, valid, entropy)
+
+
+_TWINS: dict[str, TorchFamily] = {
+    "kl": TorchFamily("kl", _kl_ball_of_kl),
+    "entropy": TorchFamily("entropy", _kl_ball_of_entropy),
+}
+_BUILT_IN_TWINS = frozenset(_TWINS)
+
+
+def torch_family(name: str) -> TorchFamily:
+    """The torch twin of the family ``name``; ValueError for a family unknown to :mod:`are_ref.sets` (listing the
+    valid names) or one without a twin here."""
+    get_family(name)
+    twin = _TWINS.get(name)
+    if twin is None:
+        raise ValueError(f"the uncertainty family {name!r} has no torch twin in deep.adversary "
+                         f"(register_torch_family); twins: {', '.join(_TWINS)}")
+    return twin
+
+
+def torch_families() -> tuple[str, ...]:
+    """The families the deep learners can use: those of :mod:`are_ref.sets` that have a torch twin."""
+    return tuple(name for name in _TWINS if _registered(name))
+
+
+def _registered(name: str) -> bool:
+    try:
+        get_family(name)
+    except ValueError:
+        return False
+    return True
+
+
+def register_torch_family(twin: TorchFamily) -> None:
+    """Add the torch twin of a family registered in :mod:`are_ref.sets` (:func:`are_ref.sets.register_family`);
+    ValueError if the core does not know it or a twin of that name exists."""
+    get_family(twin.name)
+    if twin.name in _TWINS:
+        raise ValueError(f"a torch twin of the family {twin.name!r} is already registered")
+    _TWINS[twin.name] = twin
+
+
+def unregister_torch_family(name: str) -> None:
+    """Remove a twin added by :func:`register_torch_family` (not a built-in one)."""
+    if name in _BUILT_IN_TWINS:
+        raise ValueError(f"the built-in twin {name!r} cannot be unregistered")
+    if name not in _TWINS:
+        raise ValueError(f"no torch twin named {name!r} is registered")
+    del _TWINS[name]
 
 
 def _log_tilt(log_m: torch.Tensor, z: torch.Tensor, beta: torch.Tensor) -> torch.Tensor:

@@ -24,8 +24,9 @@ from typing import Any
 import torch
 
 from deep.are_ac import AREAC, EOM, GUM, IOM
+from deep.config import LearnerConfig
 from deep.envs.base import EnvSpec
-from deep.learner import LearnerConfig, MultiAgentLearner
+from deep.learner import MultiAgentLearner
 from deep.m3ddpg import M3DDPG
 from deep.maddpg import MADDPG
 from deep.rmaddpg import RMADDPG

@@ -5,7 +5,7 @@ adversary δ_ωi (Eq. 18), an environment adversary P_ξi conditioned on δ (Alg
 (Table 3's Adv_Critic), and — shared — the probabilistic dynamics model φ (Eq. 24) and a behaviour model whose
 entropies are Eq. 23 and Eq. 27.
 
-What nature perturbs (``shared/design/formulation.md``), always inside the set by construction
+What nature perturbs (``docs/formulation.md``), always inside the set by construction
 (:mod:`deep.adversary`):
 
 - interaction (Eq. 8, 13): the others' joint play at a state x.
@@ -51,9 +51,11 @@ import torch
 from torch import nn
 
 from are_ref.worst_case import worst_case
-from deep.adversary import gaussian_shift_kl
+from deep.adversary import gaussian_shift_kl, torch_family
+from deep.config import RobustConfig
 from deep.envs.base import EnvSpec
-from deep.learner import MultiAgentLearner, NominalPlay, RobustConfig, TensorBatch
+from deep.learner import MultiAgentLearner
+from deep.records import NominalPlay, TensorBatch
 
 __all__ = ["AREAC", "AREACConfig", "EOM", "GUM", "IOM", "VARIANTS"]
 
@@ -125,8 +127,8 @@ class AREAC(MultiAgentLearner):
         self.exact = cfg.adversary_solver == "exact"
         if self.exact and not self.finite:
             raise ValueError("adversary_solver='exact' needs a finite game (tabular:*)")
-        if not self.discrete and cfg.family == "entropy":
-            raise ValueError("the entropy family is ill-posed for Gaussian (continuous) sets; use family='kl'")
+        if not self.discrete and not torch_family(cfg.family).anchored:
+            raise ValueError(f"the {cfg.family} family is ill-posed for Gaussian (continuous) sets; use family='kl'")
         int_dim = self.delta_dim if cfg.interaction and not self.exact else 0
         env_dim = self.nature_env_dim() if cfg.environment and not self.exact else 0
         conditioned = cfg.condition_on_delta and cfg.interaction and cfg.environment and not cfg.joint_adversary
@@ -325,7 +327,7 @@ class AREAC(MultiAgentLearner):
                 finally:
                     crit.requires_grad_(True)
                 divergence = gaussian_shift_kl(delta.detach(), self.interaction_sigma(batch.obs))
-            if self.family == "kl":
+            if torch_family(self.family).anchored:  # KL(q ‖ ν) ≤ ρ is the set
                 assert self.rho_int is not None
                 out["sets/interaction_kl"] = float(divergence.max())
                 out["sets/interaction_radius"] = self.rho_int
@@ -364,7 +366,7 @@ class AREAC(MultiAgentLearner):
                     per = (batch.not_done * nxt).mean(dim=1)
             finally:
                 crit.requires_grad_(True)
-            if self.family == "kl":
+            if torch_family(self.family).anchored:  # KL(q ‖ ν) ≤ ρ is the set
                 assert self.rho_env is not None
                 out["sets/environment_kl"] = float(divergence.max())
                 out["sets/environment_radius"] = self.rho_env

@@ -6,8 +6,8 @@ Nothing here is specific to one algorithm; each function is small and documented
 - :func:`seed_everything` / :func:`rng_state` / :func:`set_rng_state`: the global Python, numpy and torch
   generators (saved in checkpoints so that a resumed run continues exactly).
 - :func:`resolve_device`: "cpu" | "cuda" | "auto" to a :class:`torch.device`, with a clear error.
-- :func:`atomic_torch_save` / :func:`atomic_write_text`: write to a temporary file in the same folder, then
-  :func:`os.replace` — a crash leaves the previous file intact.
+- :func:`atomic_torch_save`: ``torch.save`` through the project's one atomic writer
+  (:func:`are_ref.io.write_atomic`, which text files use directly) — a crash leaves the previous file intact.
 - :class:`DivergenceError` and :func:`check_finite_losses` / :func:`check_finite_parameters`: a NaN or inf stops
   the run with the network's name and the step.
 - :func:`exploration_scale`: ε(t) = ε_end + (ε_start − ε_end) e^{−t/τ} with τ the "epsilon decay" of Table 2.
@@ -17,12 +17,12 @@ Nothing here is specific to one algorithm; each function is small and documented
 
 from __future__ import annotations
 
+import io
 import math
 import os
 import platform
 import random
 import subprocess
-import tempfile
 from collections.abc import Iterable, Mapping
 from importlib import metadata
 from pathlib import Path
@@ -31,10 +31,11 @@ from typing import Any
 import numpy as np
 import torch
 
+from are_ref.io import write_atomic
+
 __all__ = [
     "DivergenceError",
     "atomic_torch_save",
-    "atomic_write_text",
     "check_finite_losses",
     "check_finite_parameters",
     "exploration_scale",
@@ -115,27 +116,12 @@ def resolve_device(device: str | torch.device) -> torch.device:
     raise ValueError(f"unknown device {device!r}: expected 'cpu', 'cuda', 'cuda:N' or 'auto'")
 
 
-def _atomic(path: Path, write: Any) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def atomic_torch_save(obj: Any, path: str | os.PathLike[str]) -> None:
-    """``torch.save`` to a temporary file beside ``path``, then ``os.replace``: never a half-written file."""
-    _atomic(Path(path), lambda tmp: torch.save(obj, tmp))
-
-
-def atomic_write_text(text: str, path: str | os.PathLike[str]) -> None:
-    """Write ``text`` (UTF-8) atomically (temporary file + ``os.replace``)."""
-    _atomic(Path(path), lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
+    """``torch.save(obj, path)`` that never leaves a half-written file: serialised in memory, then written by
+    :func:`are_ref.io.write_atomic` (temporary file, fsync, ``os.replace``)."""
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    write_atomic(path, buf.getvalue())
 
 
 def check_finite_losses(losses: Mapping[str, float], step: int) -> None:

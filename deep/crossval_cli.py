@@ -29,13 +29,15 @@ QUICK_GAMES = ("matching_pennies",)
 
 def add_crossval_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``crossval`` on an ``argparse`` subparsers object; returns its parser."""
+    from deep.adversary import torch_families
     from deep.crossval import DEFAULT_GAMES, LEARNERS
 
     p = subparsers.add_parser("crossval", help="check the deep learners against the exact tabular ARE",
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--games", nargs="+", default=None,
                    help=f"games (built-ins, or random:SEED[:S[:A]]); default: {' '.join(DEFAULT_GAMES)}")
-    p.add_argument("--family", nargs="+", default=None, choices=("kl", "entropy"), help="set families (both)")
+    p.add_argument("--family", nargs="+", default=None, choices=torch_families(),
+                   help="set families (default: kl and entropy)")
     p.add_argument("--learners", nargs="+", default=None, choices=LEARNERS, help="learners (all seven)")
     p.add_argument("--quick", action="store_true", help="small budgets (about a minute on 2 cores)")
     p.add_argument("--out", default="runs/crossval", help="output folder (report, curves, policies)")
@@ -70,7 +72,7 @@ def _plot(entry: Any, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from deep.crossval import atomic_write_bytes
+    from are_ref.io import write_atomic
 
     c, r = entry.curve, entry.record
     fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(8, 3))
@@ -93,27 +95,28 @@ def _plot(entry: Any, path: Path) -> None:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=80)
     plt.close(fig)
-    atomic_write_bytes(buf.getvalue(), path)
+    write_atomic(path, buf.getvalue())
 
 
 def write_report(entries: Sequence[Any], out: Path) -> Path:
     """``out/report.md``: the table, the per-check errors, and one learning-curve figure per record."""
+    from are_ref.io import write_atomic
     from deep.crossval import (
         ADVERSARY_TOL,
         CRITIC_TOL,
+        E2E_FAMILY,
         E2E_GAMES,
         E2E_GAMMA,
         E2E_RHO,
         EXPLOITABILITY_TOL,
         RHO,
-        atomic_write_text,
     )
 
     lines = ["# Cross-validation: deep learners against the exact tabular ARE", "",
              f"Tolerances (fractions of the reward range ΔR): adversaries {ADVERSARY_TOL}, critic {CRITIC_TOL} "
              f"(ρ = {RHO}, the game's γ); ARE-AC exploitability {EXPLOITABILITY_TOL} on the games with a unique ARE "
-             f"({', '.join(E2E_GAMES)}; kl), check 3 at γ = {E2E_GAMMA}, ρ = {E2E_RHO}. The table's exploitability "
-             "and tabular value are check 3's.", "", "```",
+             f"({', '.join(E2E_GAMES)}; {E2E_FAMILY}), check 3 at γ = {E2E_GAMMA}, ρ = {E2E_RHO}. The table's "
+             "exploitability and tabular value are check 3's.", "", "```",
              format_table(entries), "```", "", "## Checks", "",
              "| game | family | learner | check | error/ΔR | tolerance/ΔR | pass |", "|-|-|-|-|-|-|-|"]
     for e in entries:
@@ -130,7 +133,7 @@ def write_report(entries: Sequence[Any], out: Path) -> Path:
         _plot(e, out / "curves" / name)
         lines += [f"### {r.game} / {r.family} / {r.learner}", "", f"![curve](curves/{name})", "",
                   f"policy: `{r.policy_file}`", ""]
-    return atomic_write_text("\n".join(lines) + "\n", out / "report.md")
+    return write_atomic(out / "report.md", "\n".join(lines) + "\n")
 
 
 def run_crossval_cmd(args: argparse.Namespace) -> int:
@@ -139,12 +142,13 @@ def run_crossval_cmd(args: argparse.Namespace) -> int:
     with the kl family)."""
     import torch
 
-    from deep.crossval import DEFAULT_GAMES, LEARNERS, atomic_write_text, records_json, run_crossval
+    from are_ref.io import write_atomic
+    from deep.crossval import DEFAULT_GAMES, LEARNERS, SUITE_FAMILIES, records_json, run_crossval
 
     torch.set_num_threads(1)
     quick = bool(args.quick)
     games = tuple(args.games) if args.games else (QUICK_GAMES if quick else DEFAULT_GAMES)
-    families = tuple(args.family) if args.family else (("kl",) if quick else ("kl", "entropy"))
+    families = tuple(args.family) if args.family else (SUITE_FAMILIES[:1] if quick else SUITE_FAMILIES)
     learners = tuple(args.learners) if args.learners else (("are_ac", "maddpg") if quick else LEARNERS)
     out = Path(args.out)
     entries: list[Any] = []
@@ -158,7 +162,7 @@ def run_crossval_cmd(args: argparse.Namespace) -> int:
     report = write_report(entries, out)
     print(f"report: {report}")
     if args.json:
-        atomic_write_text(records_json(records) + "\n", Path(args.json))
+        write_atomic(Path(args.json), records_json(records) + "\n")
         print(f"json: {args.json}")
     failed = [e for e in entries if e.record.learner == "are_ac" and (any(not c.passed for c in e.checks)
                                                                       or not _bound_met(e.record))]
@@ -168,8 +172,8 @@ def run_crossval_cmd(args: argparse.Namespace) -> int:
 def _bound_met(record: Any) -> bool:
     """Check 3's bound (ARE-AC, kl, a game of :data:`deep.crossval.E2E_GAMES`): exploitability ≤ 5 % of ΔR; other
     records have no bound."""
-    from deep.crossval import E2E_GAMES, EXPLOITABILITY_TOL
+    from deep.crossval import E2E_FAMILY, E2E_GAMES, EXPLOITABILITY_TOL
 
-    if record.game not in E2E_GAMES or record.family != "kl":
+    if record.game not in E2E_GAMES or record.family != E2E_FAMILY:
         return True
     return bool(record.exploitability <= EXPLOITABILITY_TOL * record.reward_range)

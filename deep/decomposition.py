@@ -32,13 +32,14 @@ from typing import Any
 import numpy as np
 import torch
 
+from are_ref.io import write_atomic
 from deep.buffer import ReplayBuffer
-from deep.common import atomic_write_text
+from deep.config import RobustConfig
 from deep.dynamics import BehaviourModel, GaussianDynamics
 from deep.entropy_estimates import joint_entropy_mc, sample_log_probs
 from deep.envs.noise import NOISE_LEVELS
 from deep.envs.registry import make_env
-from deep.learner import MultiAgentLearner, RobustConfig
+from deep.learner import MultiAgentLearner
 from deep.train import CHECKPOINT, TrainConfig, load_learner, run_episode, train
 
 __all__ = ["DecompositionReport", "DecompositionRow", "measure_entropies", "run_decomposition"]
@@ -262,7 +263,7 @@ def run_decomposition(
     report = DecompositionReport(tuple(rows), out, files, level)
     payload = {"env": env, "algo": algo, "seed": seed, "level": level, "levels": levels,
                "rows": [asdict(r) for r in rows]}
-    atomic_write_text(json.dumps(payload, indent=2), files["json"])
+    write_atomic(files["json"], json.dumps(payload, indent=2))
     buf_csv = io.StringIO()
     w = csv.writer(buf_csv, lineterminator="\n")
     w.writerow(["env_level", "int_level", "environment_entropy", "interaction_entropy", "transitions",
@@ -270,7 +271,7 @@ def run_decomposition(
     for r in rows:
         w.writerow([r.env_level, r.int_level, repr(r.environment_entropy), repr(r.interaction_entropy),
                     r.transitions, *[repr(v) for v in r.agent_entropies]])
-    atomic_write_text(buf_csv.getvalue(), files["csv"])
+    write_atomic(files["csv"], buf_csv.getvalue())
     _radar(report, files["radar"])
     _heatmap(report, levels, files["heatmap"])
     return report

@@ -29,7 +29,9 @@ from typing import Any
 import torch
 from torch import nn
 
-from deep.learner import LearnerConfig, MultiAgentLearner, TensorBatch
+from deep.config import LearnerConfig
+from deep.learner import MultiAgentLearner
+from deep.records import TensorBatch
 
 __all__ = ["M3DDPG", "M3DDPGConfig"]
 

@@ -26,14 +26,16 @@ from dataclasses import dataclass
 
 import torch
 
-from deep.learner import LearnerConfig, MultiAgentLearner, TensorBatch
+from deep.config import LearnerConfig
+from deep.learner import MultiAgentLearner
+from deep.records import TensorBatch
 
 __all__ = ["MADDPG", "MADDPGConfig"]
 
 
 @dataclass
 class MADDPGConfig(LearnerConfig):
-    """MADDPG has only the shared fields (:class:`deep.learner.LearnerConfig`, Tables 2–3)."""
+    """MADDPG has only the shared fields (:class:`deep.config.LearnerConfig`, Tables 2–3)."""
 
 
 class MADDPG(MultiAgentLearner):

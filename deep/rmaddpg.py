@@ -30,7 +30,9 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from deep.learner import MultiAgentLearner, RobustConfig, TensorBatch
+from deep.config import RobustConfig
+from deep.learner import MultiAgentLearner
+from deep.records import TensorBatch
 
 __all__ = ["RMADDPG", "RMADDPGConfig"]
 

@@ -43,11 +43,12 @@ from typing import Any
 import numpy as np
 import torch
 
+from are_ref.io import write_atomic
+from are_ref.sets import validate_radius
 from deep.algorithms import ALGORITHMS, LEARNERS, make_learner
 from deep.common import (
     DivergenceError,
     atomic_torch_save,
-    atomic_write_text,
     rng_state,
     seed_everything,
     set_rng_state,
@@ -126,8 +127,8 @@ class TrainConfig:
             raise ValueError(f"unknown noise level {self.noise!r}: expected one of {', '.join(NOISE_LEVELS)}")
         for name in ("rho_env", "rho_int"):
             v = getattr(self, name)
-            if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0):
-                raise ValueError(f"{name} must be a radius >= 0 or None, got {v!r}")
+            if v is not None:
+                validate_radius(v, name)  # a float >= 0 and finite (inf, NaN and bool are refused)
         if self.preset not in ("paper", "tiny"):
             raise ValueError(f"unknown preset {self.preset!r}: expected 'paper' or 'tiny'")
         for name in ("episodes", "eval_episodes", "checkpoint_every"):
@@ -295,7 +296,7 @@ def _write_csv(rows: list[dict[str, float]], path: Path) -> None:
     writer.writeheader()
     for r in rows:
         writer.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in r.items()})
-    atomic_write_text(buf.getvalue(), path)
+    write_atomic(path, buf.getvalue())
 
 
 def _json_default(obj: Any) -> Any:
@@ -386,7 +387,7 @@ def _train(cfg: TrainConfig, out: Path, ckpt_path: Path, env: MultiAgentEnv, eva
             "versions": versions(),
             "resumes": [],
         }
-    atomic_write_text(json.dumps(info, indent=2, default=_json_default), out / "config.json")
+    write_atomic(out / "config.json", json.dumps(info, indent=2, default=_json_default))
 
     writer = None
     if cfg.tensorboard:
@@ -448,7 +449,7 @@ def _train(cfg: TrainConfig, out: Path, ckpt_path: Path, env: MultiAgentEnv, eva
         final = evaluate(learner, eval_env, cfg.eval_episodes, cfg.seed)
     result = {"status": status, "message": message, "episodes": done_episodes, "steps": learner.steps,
               "final_eval": final}
-    atomic_write_text(json.dumps(result, indent=2, default=_json_default), out / "result.json")
+    write_atomic(out / "result.json", json.dumps(result, indent=2, default=_json_default))
     return TrainResult(out, status, message, done_episodes, learner.steps, rows, final)
 
 

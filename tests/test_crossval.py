@@ -207,7 +207,7 @@ def test_end_to_end_bound_catches_a_wrong_nature(name: str) -> None:
 def test_suite_budgets_reach_the_checks(monkeypatch, tmp_path) -> None:
     """run_crossval gives pursuit its SUITE_BUDGETS (adversary steps, critic rounds) and the other games the
     default (300, 120); the checks and the training are replaced by recorders, so only the wiring is tested."""
-    import deep.crossval as cv
+    import deep.crossval.suite as cv
 
     seen: dict[str, tuple[int, int]] = {}
 

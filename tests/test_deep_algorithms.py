@@ -16,8 +16,9 @@ import torch
 from deep.adversary import kl_ball_tilt
 from deep.algorithms import ALGORITHMS, LEARNERS, config_for, make_learner
 from deep.are_ac import AREAC
+from deep.config import RobustConfig
 from deep.envs.registry import make_env
-from deep.learner import MultiAgentLearner, RobustConfig
+from deep.learner import MultiAgentLearner
 from deep.rmaddpg import RMADDPG
 from deep.train import run_episode
 

@@ -430,3 +430,97 @@ def test_rng_state_round_trip_and_atomic_save(tmp_path: object) -> None:
     assert exploration_scale(10**6, 1.0, 0.1, 100.0) == pytest.approx(0.1)
     with pytest.raises(ValueError, match="decay"):
         exploration_scale(0, 1.0, 0.1, 0.0)
+
+
+# ------------------------------------------------------------------------------------------------------------------
+# the torch twin of the set families (deep.adversary.TorchFamily)
+
+
+@pytest.mark.parametrize("name", ["kl", "entropy"])
+@given(seed=st.integers(0, 10_000), n=st.integers(2, 6), rho=st.floats(0.0, 2.0))
+@settings(max_examples=25, deadline=None)
+def test_each_twin_is_the_numpy_reduction(name: str, seed: int, n: int, rho: float) -> None:
+    """The twin's (log m, r) is :meth:`are_ref.sets.SetFamily.kl_ball` of the same nominal (zeros included)."""
+    from are_ref.sets import get_family
+    from deep.adversary import torch_family
+
+    rng = np.random.default_rng(seed)
+    nu = rng.dirichlet(np.ones(n), size=4)
+    nu[0, 0] = 0.0
+    nu[0] /= nu[0].sum()
+    base, radius = get_family(name).kl_ball(nu, rho)
+    log_nu = torch.as_tensor(np.log(np.where(nu > 0, nu, 1.0)) + np.where(nu > 0, 0.0, -np.inf))
+    log_m, r = torch_family(name).kl_ball(log_nu, rho, torch.ones(4, n, dtype=torch.bool))
+    np.testing.assert_allclose(log_m.exp().numpy(), np.broadcast_to(base, nu.shape), rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(r.numpy(), radius, rtol=1e-10, atol=1e-12)
+
+
+def test_a_twin_asks_for_the_entropy_only_when_its_family_needs_it() -> None:
+    """kl never calls the (costly, sampled) entropy estimate; entropy sizes its ball from the estimate it is given."""
+    from deep.adversary import torch_family
+
+    log_nu = torch.log(torch.tensor([[0.5, 0.3, 0.2]]))
+    valid = torch.ones(1, 3, dtype=torch.bool)
+
+    def never() -> torch.Tensor:
+        raise AssertionError("the kl ball does not need H(ν)")
+
+    torch_family("kl").kl_ball(log_nu, 0.1, valid, entropy=never)
+    _, r = torch_family("entropy").kl_ball(log_nu, 0.1, valid, entropy=lambda: torch.tensor([0.9]))
+    assert r.item() == pytest.approx(0.1 + math.log(3) - 0.9)
+
+
+def test_unknown_families_are_refused_naming_the_valid_ones() -> None:
+    from deep.adversary import torch_family
+    from deep.config import RobustConfig
+
+    with pytest.raises(ValueError, match="unknown uncertainty family 'tv'"):
+        torch_family("tv")
+    with pytest.raises(ValueError, match="family must be one of 'kl', 'entropy'"):
+        RobustConfig(family="tv")
+    with pytest.raises(ValueError, match="rho_env must be finite"):
+        RobustConfig(rho_env=math.inf)
+
+
+def test_a_new_family_needs_the_core_family_and_its_twin_only() -> None:
+    """A toy family (the KL ball of half the radius) registered in are_ref.sets and in deep.adversary — nothing else
+    — is accepted by the learners' config, and nature's next-state perturbation stays inside its ball."""
+    from are_ref import games
+    from are_ref.sets import KLFamily, register_family, unregister_family
+    from deep.adversary import TorchFamily, register_torch_family, torch_families, unregister_torch_family
+    from deep.algorithms import make_learner
+    from deep.envs.tabular import TabularEnv
+
+    class HalfKL(KLFamily):
+        name = "half_kl"
+
+        def kl_ball(self, nominal: np.ndarray, rho: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # type: ignore[override]
+            base, r = super().kl_ball(nominal, rho)
+            return base, 0.5 * r
+
+        def env_ball(self, rows: np.ndarray, rho: float) -> tuple[np.ndarray, np.ndarray]:
+            return rows, np.full(rows.shape[0], 0.5 * float(rho))
+
+    def half_ball(log_nu: torch.Tensor, rho: float, valid: torch.Tensor, entropy: object) -> tuple[torch.Tensor,
+                                                                                                   torch.Tensor]:
+        return log_nu, torch.full(log_nu.shape[:-1], 0.5 * rho, dtype=log_nu.dtype)
+
+    register_family(HalfKL())
+    register_torch_family(TorchFamily("half_kl", half_ball))
+    try:
+        assert "half_kl" in torch_families()
+        env = TabularEnv(games.make("pursuit", width=2, height=2))
+        agent = make_learner("are_ac", env.spec, {"family": "half_kl", "rho_env": 0.4, "rho_int": 0.4,
+                                                   "actor_hidden": (8,), "critic_hidden": (8,),
+                                                   "adversary_hidden": (8,), "dynamics_hidden": (8,),
+                                                   "behaviour_hidden": (8,), "batch_size": 8, "buffer_size": 64})
+        rows = torch.as_tensor(np.array(env.game.transitions).reshape(-1, env.game.n_states), dtype=torch.float32)
+        raw = torch.randn(agent.n, rows.shape[0], agent.nature_env_dim(), generator=torch.Generator().manual_seed(0))
+        p_bar = agent.next_state_tilt(raw * 5.0, rows).double()
+        log_p = p_bar.clamp_min(1e-300).log()
+        kl = categorical_kl(log_p, rows.double().clamp_min(1e-300).log().unsqueeze(0).expand_as(log_p))
+        assert float(kl.max()) <= 0.2 + 1e-6
+        assert float(kl.max()) > 0.1  # the ball's boundary is reached, not the full radius 0.4
+    finally:
+        unregister_torch_family("half_kl")
+        unregister_family("half_kl")

@@ -1,0 +1,101 @@
+"""The cross-validation suite's settings: its games, the tabular spec of each learner, the tolerances of the
+three checks and their budgets (:mod:`deep.crossval`)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from are_ref import Game, UncertaintySpec, games
+
+ADVERSARY_TOL = 0.01
+"""Check 1: |learned − exact worst-case value| ≤ 1 % of the reward range."""
+CRITIC_TOL = 0.02
+"""Check 2: |learned − exact robust Q| ≤ 2 % of the reward range."""
+EXPLOITABILITY_TOL = 0.05
+"""Check 3: ARE-AC's robust exploitability ≤ 5 % of the reward range (games with a unique ARE)."""
+
+ROBUST_LEARNERS = ("are_ac", "gum", "eom", "iom")
+"""Learners whose adversaries and critic are checked against the tabular oracle (checks 1–2)."""
+BASELINES = ("maddpg", "m3ddpg", "rmaddpg")
+LEARNERS = ROBUST_LEARNERS + BASELINES
+
+DEFAULT_GAMES = ("matching_pennies", "coordination", "rps", "biased_rps", "two_state", "pursuit", "random")
+RHO = 0.1
+"""The small radius of both sources in the suite (the unique-ARE regime of the one-state games)."""
+
+#: Checks 1–2 budgets (adversary steps, critic rounds) of the full suite where (300, 120) is too small: pursuit has
+#: 400 (s, a) pairs against 4–9 on the one-state games; at (300, 120) its critic misses (0.21 ΔR), at (600, 400) the
+#: adversaries reach 0.003–0.006 ΔR and the critic 0.004–0.006 ΔR (docs/crossval.md).
+SUITE_BUDGETS: dict[str, tuple[int, int]] = {"pursuit": (600, 400)}
+_GAME_PARAMS: dict[str, dict[str, Any]] = {"pursuit": {"width": 2, "height": 2}, "random": {"n_states": 4}}
+
+SUITE_FAMILIES = ("kl", "entropy")
+"""The set families of the full suite, in the order of its records (``--family`` may name any family of
+:func:`deep.adversary.torch_families`)."""
+E2E_FAMILY = "kl"
+"""The family under which check 3's bound is asserted (the unique-ARE regime of :data:`E2E_GAMES`)."""
+
+E2E_GAMES = ("matching_pennies", "biased_rps")
+"""Check 3's games with a unique ARE (at :data:`E2E_GAMMA`, :data:`E2E_RHO`, kl): every converged run of
+:func:`tabular.solve_are` (minimax, best-response dynamics, homotopy from priors 0, 2, 3) returns the same policy —
+uniform, and (1/16, 10/16, 5/16) for both players (``docs/crossval.md``)."""
+E2E_GAMMA = 0.5
+"""Check 3's discount: the bound is a fraction of ΔR while values scale as ΔR/(1 − γ), so γ = 0.5 asks for the
+policy's values to 2.5 % of their scale (γ = 0.9 would ask for 0.25 %)."""
+E2E_RHO = 0.5
+"""Check 3's radius of both sources (Appendix B.2's "mid" level)."""
+E2E_EPISODES = 250
+"""Check 3's budget: episodes of :data:`E2E_EPISODE_LENGTH` steps (≈ 30 s of one core per run)."""
+E2E_EPISODE_LENGTH = 20
+QUICK_E2E_EPISODES = 100
+"""``--quick`` (``make demo``): check 3 on 100 episodes (≈ 12 s of one core per learner)."""
+E2E_OVERRIDES: dict[str, Any] = {
+    "discrete_actor_gradient": "expected", "actor_lr": 4e-4, "actor_lr_decay": 250.0, "critic_lr": 3e-3,
+    "adversary_lr": 3e-3, "tau": 0.05, "update_every": 5, "learning_starts": 64, "epsilon_decay": 300.0,
+    "score_penalty": 0.1, "policy_average": 0.01,
+}
+"""Check 3's config, for every learner (fields a learner does not have are skipped: ``adversary_lr`` for MADDPG and
+M3DDPG, ``score_penalty`` for all but ARE-AC and its ablations). The two-timescale choice: the actor at
+4e-4 / (1 + k/250) after k update rounds (``actor_lr_decay``, :class:`deep.config.LearnerConfig`: with a constant
+step the last iterate chatters around the kinked robust equilibrium, up to 0.16 ΔR on matching pennies and growing
+over 500 episodes), the critic and nature at 3e-3, one update round every 5 steps; nature's scores kept at O(1) by
+``score_penalty`` (:class:`deep.are_ac.AREACConfig`) so that a two-action adversary turns as soon as the actor
+crosses the equilibrium (``docs/crossval.md``: without it ARE-AC cycles on matching pennies); the certified policy
+is the moving average of the iterates, ``policy_average`` 0.01 per update round (≈ 25 episodes); the last iterate
+is reported beside it."""
+
+
+
+
+def make_game(name: str, gamma: float | None = None) -> Game:
+    """A suite game by name: a built-in (pursuit at width = height = 2), or ``random:SEED[:S[:A]]``; ``gamma``
+    overrides the game's default discount."""
+    disc: dict[str, Any] = {} if gamma is None else {"gamma": float(gamma)}
+    if name.startswith("random:"):
+        parts = [int(p) for p in name.split(":")[1:]]
+        seed = parts[0]
+        n_states = parts[1] if len(parts) > 1 else 4
+        n_actions = parts[2] if len(parts) > 2 else 2
+        if not (1 <= n_states <= 6 and 1 <= n_actions <= 3):
+            raise ValueError(f"{name}: the suite keeps random games small (S <= 6, <= 3 actions)")
+        return games.make("random", n_states=n_states, n_actions=n_actions, seed=seed, **disc)
+    return games.make(name, **_GAME_PARAMS.get(name, {}), **disc)
+
+
+def reward_range(game: Game) -> float:
+    """ΔR = max R − min R over every agent, state and joint action (1 for a constant reward, so ratios exist)."""
+    r = np.asarray(game.rewards, dtype=np.float64)
+    span = float(r.max() - r.min())
+    return span if span > 0 else 1.0
+
+
+def spec_for(learner: str, family: str, rho: float = RHO) -> UncertaintySpec:
+    """The tabular spec a learner corresponds to (rectangular; EOM = interaction off, IOM = environment off; the
+    baselines are judged under ARE-AC's spec)."""
+    rho_int: float | None = None if learner == "eom" else rho
+    rho_env: float | None = None if learner == "iom" else rho
+    return UncertaintySpec(family=family, rho_int=rho_int, rho_env=rho_env, structure="rectangular")  # type: ignore[arg-type]
+
+

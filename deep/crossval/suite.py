@@ -1,0 +1,157 @@
+"""The cross-validation suite: checks 1–3 for every (game, family, learner), one record each, the learned policies
+saved (:mod:`deep.crossval`)."""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from are_ref import Game, UncertaintySpec
+from are_ref.io import write_atomic
+from deep.crossval.checks import CheckResult, TrainCurve, check_adversaries, check_critic, train_end_to_end
+from deep.crossval.exact import mu_value
+from deep.crossval.settings import (
+    DEFAULT_GAMES,
+    E2E_EPISODES,
+    E2E_GAMMA,
+    E2E_RHO,
+    LEARNERS,
+    QUICK_E2E_EPISODES,
+    ROBUST_LEARNERS,
+    SUITE_BUDGETS,
+    SUITE_FAMILIES,
+    make_game,
+    reward_range,
+    spec_for,
+)
+
+
+@dataclass(frozen=True)
+class CrossvalRecord:
+    """One (game, family, learner) of the suite.
+
+    Attributes
+    ----------
+    game, family, learner : what was run.
+    value_error : the largest absolute error of checks 1–2 (adversaries, critic) against the tabular oracle;
+        NaN for the baselines (no ARE adversaries to check).
+    exploitability : robust exploitability (:func:`tabular.robust_exploitability`, total over agents) of the
+        learned ``tabular_policy`` under the learner's spec (:func:`spec_for`).
+    reward_range : ΔR of the game (the tolerances are fractions of it).
+    policy_file : the ``.npz`` of the learned policy (``agent_0``, … arrays of shape (S, A_i)), "" if not saved.
+    """
+
+    game: str
+    family: str
+    learner: str
+    value_error: float
+    exploitability: float
+    reward_range: float
+    policy_file: str
+
+
+@dataclass(frozen=True)
+class SuiteEntry:
+    """A record with what the report needs beyond it (checks, curves, the tabular reference)."""
+
+    record: CrossvalRecord
+    checks: tuple[CheckResult, ...]
+    curve: TrainCurve
+    reference_value: float
+    """Agent 0's μ₀-weighted robust value at the tabular ARE (:func:`tabular.solve_are`): the curve's line."""
+
+
+def write_policy_npz(policy: Sequence[np.ndarray], path: str | Path) -> Path:
+    """Save a joint policy atomically (:func:`are_ref.io.write_atomic`) as ``agent_0``, ``agent_1``, … arrays of
+    shape (S, A_i); returns the path."""
+    arrays: dict[str, Any] = {f"agent_{i}": np.asarray(a, dtype=np.float64) for i, a in enumerate(policy)}
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    return write_atomic(path, buf.getvalue())
+
+
+def _random_table(game: Game, rng: np.random.Generator) -> tuple[np.ndarray, list[np.ndarray]]:
+    """A fixed critic table of the reward scale and a full-support random policy (for checks 1–2)."""
+    span = reward_range(game)
+    q = rng.uniform(-span, span, size=np.shape(game.rewards)) / (1 - game.gamma) * 0.5
+    pol = [0.8 * rng.dirichlet(np.ones(c), size=game.n_states) + 0.2 / c for c in game.action_counts]
+    return q, pol
+
+
+def _reference_value(game: Game, spec: UncertaintySpec) -> float:
+    from tabular import solve_are
+
+    res = solve_are(game, spec)
+    return mu_value(game, list(res.policy), spec)
+
+
+def run_crossval(
+    games: Sequence[str] = DEFAULT_GAMES,
+    families: Sequence[str] = SUITE_FAMILIES,
+    learners: Sequence[str] = LEARNERS,
+    quick: bool = False,
+    out_dir: str | Path = "runs/crossval",
+    seed: int = 0,
+    *,
+    progress: bool = False,
+    entries: list[SuiteEntry] | None = None,
+) -> list[CrossvalRecord]:
+    """Run the suite: for every (game, family, learner), checks 1–2 (robust learners, ρ = :data:`RHO`, the game's
+    own γ) and check 3 (γ = :data:`E2E_GAMMA`, ρ = :data:`E2E_RHO`, :data:`E2E_EPISODES` episodes), the learned
+    policy saved under ``out_dir``. ``quick`` shrinks the budgets (``make demo``). ``entries``, if given, receives
+    the full :class:`SuiteEntry` of each record (for the report)."""
+    from tqdm import tqdm
+
+    for lr in learners:
+        if lr not in LEARNERS:
+            raise ValueError(f"unknown learner {lr!r}: expected one of {', '.join(LEARNERS)}")
+    out = Path(out_dir)
+    episodes = QUICK_E2E_EPISODES if quick else E2E_EPISODES
+    jobs = [(g, f, lr) for g in games for f in families for lr in learners]
+    records: list[CrossvalRecord] = []
+    rng = np.random.default_rng(seed)
+    bar = tqdm(jobs, disable=not progress, desc="crossval", unit="run", dynamic_ncols=True)
+    refs: dict[tuple[str, str, str], float] = {}
+    for gname, family, lname in bar:
+        bar.set_postfix(game=gname, family=family, learner=lname)
+        game = make_game(gname)
+        checks: list[CheckResult] = []
+        adv_steps, critic_steps = (100, 40) if quick else SUITE_BUDGETS.get(gname.split(":")[0], (300, 120))
+        if lname in ROBUST_LEARNERS:
+            q, pol = _random_table(game, rng)
+            checks.append(check_adversaries(game, q, pol, learner=lname, family=family, steps=adv_steps, seed=seed))
+            checks.append(check_critic(game, pol, learner=lname, family=family, steps=critic_steps, seed=seed))
+        e2e_game = make_game(gname, gamma=E2E_GAMMA)
+        e2e_spec = spec_for(lname, family, E2E_RHO)
+        curve = train_end_to_end(e2e_game, learner=lname, family=family, rho=E2E_RHO, seed=seed, episodes=episodes)
+        key = (gname, family, e2e_spec.label())
+        if key not in refs:
+            refs[key] = _reference_value(e2e_game, e2e_spec)
+        safe = gname.replace(":", "-")
+        path = write_policy_npz(curve.policy, out / "policies" / f"{safe}__{family}__{lname}.npz")
+        rec = CrossvalRecord(
+            game=gname, family=family, learner=lname,
+            value_error=max((c.error for c in checks), default=math.nan),
+            exploitability=curve.final_exploitability, reward_range=reward_range(game), policy_file=str(path),
+        )
+        records.append(rec)
+        if entries is not None:
+            entries.append(SuiteEntry(rec, tuple(checks), curve, refs[key]))
+    bar.close()
+    return records
+
+
+def records_json(records: Sequence[CrossvalRecord]) -> str:
+    """The records as a JSON list (NaN → null), one object per record with exactly the record's keys."""
+
+    def clean(v: Any) -> Any:
+        return None if isinstance(v, float) and not math.isfinite(v) else v
+
+    return json.dumps([{k: clean(v) for k, v in asdict(r).items()} for r in records], indent=2)

@@ -1,0 +1,195 @@
+"""Nature's perturbations of a learner (Eq. 8–9, Alg. 1 lines 7–11): the interaction perturbation of the others'
+actions, the environment perturbation of the next state, and their rollout-time use.
+
+Discrete actions: nature tilts ν_i (kl) or the uniform (entropy) by its scores inside the set
+(:func:`deep.adversary.kl_ball_tilt`). Continuous actions and states: nature shifts within the Gaussian KL ball
+(:func:`deep.adversary.gaussian_ball_shift`). :class:`NaturePerturbations` is a base of
+:class:`deep.learner.MultiAgentLearner`, which builds the networks (``nature``, ``behaviour``, ``dynamics``) and sets
+the radii and the family these methods read; without a nature they return the nominal play.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import torch
+
+from deep.adversary import NatureNets, gaussian_ball_shift, kl_ball_tilt, torch_family
+from deep.config import LearnerConfig, RobustConfig
+from deep.dynamics import BehaviourModel, GaussianDynamics
+from deep.entropy_estimates import joint_entropy_mc, sample_log_probs
+from deep.envs.base import EnvSpec
+from deep.layout import JointLayout
+from deep.records import NominalPlay
+
+__all__ = ["NaturePerturbations"]
+
+
+class NaturePerturbations(JointLayout):
+    """Nature's perturbations (module docstring): the second base of :class:`deep.learner.MultiAgentLearner`."""
+
+    # set by the learner's constructor
+    spec: EnvSpec
+    config: LearnerConfig
+    finite: bool
+    half_range: float
+    torch_gen: torch.Generator
+    nature: NatureNets | None
+    dynamics: GaussianDynamics | None
+    behaviour: BehaviourModel | None
+    rho_int: float | None
+    rho_env: float | None
+    family: str
+    physical_scale: torch.Tensor
+    _sigma_cache: dict[int, torch.Tensor] | None
+
+
+    @property
+    def interaction_on(self) -> bool:
+        return self.nature is not None and self.nature.int_dim > 0 and self.rho_int is not None
+
+    @property
+    def environment_on(self) -> bool:
+        return self.nature is not None and self.nature.env_dim > 0 and self.rho_env is not None
+
+    def interaction_sigma(self, obs: torch.Tensor) -> torch.Tensor:
+        """Continuous: σ of the others' Gaussian policies for agent i's ball, (N, M, D_oth), action units."""
+        cfg = self.config
+        assert isinstance(cfg, RobustConfig)
+        if self._sigma_cache is not None and id(obs) in self._sigma_cache:
+            return self._sigma_cache[id(obs)]
+        m = obs.shape[1]
+        if cfg.interaction_sigma is not None or self.behaviour is None:
+            s = cfg.interaction_sigma if cfg.interaction_sigma is not None else cfg.sigma_max
+            sig = torch.full((m, self.F), s * self.half_range, device=obs.device)
+        else:
+            with torch.no_grad():
+                _, logvar = self.behaviour.gaussian(obs)
+            std = torch.exp(0.5 * logvar).clamp(cfg.sigma_min * self.half_range, cfg.sigma_max * self.half_range)
+            sig = self.to_flat(std.transpose(0, 1))
+        out = self.others_gather(sig) + (~self._oth_valid_c).unsqueeze(1).to(sig.dtype)  # padding: σ = 1
+        if self._sigma_cache is not None:
+            self._sigma_cache[id(obs)] = out
+        return out
+
+    def interaction_perturbation(
+        self, x: torch.Tensor, play: NominalPlay, obs: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Nature's interaction perturbation for every agent at states x (N, M, S).
+
+        Discrete: returns (log q_i (N, M, O_max), δ = q_i − ν_i); q_i is the Gibbs tilt of ν_i (kl) or of the
+        uniform (entropy; radius from the Eq. 27 estimate of H(ν_i)) by nature's scores, inside the set.
+        Continuous: returns (joint (N, M, F) with the others' actions shifted, δ (N, M, D_oth)) with
+        ‖δ/σ‖ < √(2 ρ_int), σ from :meth:`interaction_sigma`.
+        Without an interaction adversary the nominal play comes back with δ = 0.
+        """
+        n, m = x.shape[:2]
+        a_nom = play.flat.unsqueeze(0).expand(n, m, self.F)
+        if self.discrete:
+            assert play.log_nominal is not None and play.logp is not None
+            log_nu = play.log_nominal
+            if not self.interaction_on:
+                return log_nu, torch.zeros_like(log_nu).masked_fill(~self._oth_valid.unsqueeze(1), 0.0)
+            assert self.nature is not None and self.rho_int is not None
+            scores = self.nature.interaction(x, a_nom)
+            logp = play.logp
+            log_base, radius = torch_family(self.family).kl_ball(
+                log_nu, self.rho_int, self._oth_valid.unsqueeze(1).expand(n, m, -1),
+                entropy=lambda: self.interaction_entropy_of(logp),  # (n, M), Eq. 27 over the others
+            )
+            log_q = kl_ball_tilt(log_base, scores, radius)
+            delta = torch.where(self._oth_valid.unsqueeze(1), log_q.exp() - log_nu.exp(), torch.zeros_like(log_q))
+            return log_q, delta
+        joint = a_nom
+        if not self.interaction_on:
+            return joint, torch.zeros(n, m, self.D_oth, device=x.device)
+        assert self.nature is not None and self.rho_int is not None
+        raw = self.nature.interaction(x, a_nom)
+        delta = gaussian_ball_shift(raw, self.interaction_sigma(obs), self.rho_int, self._oth_valid_c.unsqueeze(1))
+        return self.shift_others(joint, delta), delta
+
+    def interaction_entropy_of(self, logp: torch.Tensor) -> torch.Tensor:
+        """Eq. 27 for agent i's others under the factorised policy log π (N, M, A_max): (N, M)."""
+        k = self.config.entropy_samples if isinstance(self.config, RobustConfig) else 16
+        lp = sample_log_probs(logits=logp.detach(), k=k, generator=self.torch_gen)
+        subsets = 1.0 - torch.eye(self.n, device=logp.device)
+        return joint_entropy_mc(lp, subsets)
+
+    def environment_raw(self, s: torch.Tensor, flat: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
+        """Nature's raw environment output (N, M, env_dim) for transitions (s (M, S), a (M, F)) given δ."""
+        assert self.nature is not None
+        n, m = self.n, s.shape[0]
+        return self.nature.environment(s.unsqueeze(0).expand(n, m, self.S), flat.unsqueeze(0).expand(n, m, self.F),
+                                       delta)
+
+    def next_state_tilt(self, raw: torch.Tensor, row: torch.Tensor) -> torch.Tensor:
+        """Finite games: P̄_i(· | s, a) (N, M, S) in U(P(· | s, a), ρ_env) from scores raw[..., :S] and rows (M, S)."""
+        assert self.rho_env is not None
+        n, m = raw.shape[:2]
+        rows = row.unsqueeze(0).expand(n, m, self.S).double()
+        log_rows = torch.where(rows > 0, rows.log(), torch.full_like(rows, -math.inf))
+        log_base, radius = torch_family(self.family).kl_ball(
+            log_rows, self.rho_env, torch.ones_like(rows, dtype=torch.bool),
+            entropy=lambda: -(torch.where(rows > 0, rows * rows.log(), torch.zeros_like(rows))).sum(dim=-1),
+        )
+        return kl_ball_tilt(log_base, raw[..., : self.S].double(), radius).exp().to(raw.dtype)
+
+    def state_shift(self, raw: torch.Tensor, s: torch.Tensor, flat: torch.Tensor) -> torch.Tensor:
+        """Continuous states: δ_s (N, M, S) with ‖δ_s/σ_φ(s, a)‖ < √(2 ρ_env) (φ's predicted σ)."""
+        assert self.rho_env is not None and self.dynamics is not None
+        with torch.no_grad():
+            sigma = self.dynamics.std(s, flat)
+        return gaussian_ball_shift(raw[..., : self.S], sigma.unsqueeze(0), self.rho_env)
+
+    def set_physical_scale(self, scale: Any) -> None:
+        """σ_ref of each physical-state coordinate (noise_dim,): the environment's ``noise_scale``, the reference
+        the injected noise of :mod:`deep.envs.noise` uses. The rollout-time physical shift of the environment
+        adversary stays in the ball ‖δ/σ_ref‖ < √(2ρ_env). Default: ones."""
+        nd = self.spec.noise_dim
+        arr = np.ones(nd) if scale is None else np.array(np.broadcast_to(np.asarray(scale, dtype=np.float64), (nd,)))
+        if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
+            raise ValueError(f"physical scale must be finite and > 0, got {scale!r}")
+        self.physical_scale = torch.as_tensor(arr, dtype=torch.float32, device=self.device)
+
+    def physical_shift(self, raw: torch.Tensor) -> torch.Tensor:
+        """Continuous states: the rollout-time physical shift (N, M, noise_dim), ‖δ/σ_ref‖ < √(2 ρ_env)."""
+        assert self.rho_env is not None
+        nd = self.spec.noise_dim
+        return gaussian_ball_shift(raw[..., self.S : self.S + nd], self.physical_scale, self.rho_env)
+
+    def nature_env_dim(self, extra: int = 0) -> int:
+        """Size of the environment adversary's output: next-state scores (finite) or the state head plus the
+        physical head (continuous states), plus ``extra`` heads."""
+        return self.S + extra if self.finite else self.S + self.spec.noise_dim + extra
+
+    def _rollout_environment(
+        self,
+        k: int,
+        state_t: torch.Tensor,
+        flat: torch.Tensor,
+        delta_t: torch.Tensor,
+        env_actions: list[Any],
+        transition_row: Callable[[list[Any]], np.ndarray] | None,
+    ) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """Nature k's environment perturbation of this step (Alg. 1 lines 8, 11): the perturbed kernel row on
+        finite games, else a physical-state shift (when the environment has one)."""
+        raw = self.environment_raw(state_t, flat, self.condition(delta_t))
+        if self.finite:
+            if transition_row is None:
+                raise ValueError("act: the environment adversary of a finite game needs transition_row")
+            row = torch.as_tensor(np.asarray(transition_row(env_actions), dtype=np.float64), device=self.device)
+            p = self.next_state_tilt(raw, row.float().unsqueeze(0))[k, 0].double().cpu().numpy()
+            return p / p.sum(), None
+        if self.spec.noise_dim > 0:
+            return None, self.physical_shift(raw)[k, 0].cpu().numpy().astype(np.float64)
+        return None, None
+
+    def condition(self, delta: torch.Tensor) -> torch.Tensor:
+        """δ as the environment adversary reads it: itself when conditioned (Alg. 1 line 8), else nothing."""
+        if self.nature is None or self.nature.condition_dim == 0:
+            return delta[..., :0]
+        return delta
+
