@@ -364,8 +364,9 @@ def random_game(
     seed: int = 0,
     concentration: float = 1.0,
     reward_scale: float = 1.0,
+    zero_sum: bool = False,
 ) -> Game:
-    """A seeded random general-sum Markov game (registered as ``"random"``).
+    """A seeded random general-sum Markov game (registered as ``"random"``); with ``zero_sum``, two-agent zero-sum.
 
     Drawn from ``numpy.random.default_rng(seed)`` in this order: rewards i.i.d. uniform on
     ``[-reward_scale, reward_scale]``, shape ``(N, S, A_1, ..., A_N)``; then every transition row
@@ -380,6 +381,11 @@ def random_game(
         seed: a non-negative integer.
         concentration: the Dirichlet parameter, > 0 (small: nearly deterministic rows; large: nearly uniform).
         reward_scale: >= 0.
+        zero_sum: two agents only: after the same draws, R_2 = −R_1 (agent 1's rewards are the negated agent 0's;
+            the kernel and agent 0's rewards are those of the general-sum game with the same seed).
+
+    Raises:
+        ValueError: a bad argument, or ``zero_sum`` with N != 2.
     """
     n = _integer(n_agents, "n_agents", 1)
     s = _integer(n_states, "n_states", 1)
@@ -400,8 +406,14 @@ def random_game(
     if scale < 0.0:
         raise ValueError(f"reward_scale: must be >= 0, got {scale!r}")
 
+    if not isinstance(zero_sum, bool):
+        raise ValueError(f"zero_sum: must be a bool, got {zero_sum!r}")
+    if zero_sum and n != 2:
+        raise ValueError(f"zero_sum: needs n_agents = 2 (R_2 = -R_1), got n_agents = {n}")
     rng = np.random.default_rng(sd)
     rewards = rng.uniform(-scale, scale, size=(n, s, *counts))
+    if zero_sum:
+        rewards[1] = -rewards[0]
     transitions = rng.dirichlet(np.full(s, alpha), size=(s, *counts))
     # Dirichlet samples sum to 1 up to rounding; dividing by the sum keeps them on the simplex to machine
     # precision (this is the generator's choice; Game itself never renormalises).
@@ -412,7 +424,8 @@ def random_game(
         transitions=transitions,
         gamma=g,
         initial=np.full(s, 1.0 / s),
-        name=f"random(n_agents={n}, n_states={s}, n_actions={counts_label}, seed={sd})",
+        name=f"random(n_agents={n}, n_states={s}, n_actions={counts_label}, seed={sd}"
+             f"{', zero_sum=True' if zero_sum else ''})",
     )
 
 

@@ -318,6 +318,23 @@ def test_random_follows_its_documented_draws() -> None:
     assert games.make("random", reward_scale=0.0).rewards.max() == 0.0
 
 
+def test_random_zero_sum_negates_agent_zero_and_keeps_the_draws() -> None:
+    from tabular.are import is_zero_sum
+
+    general = games.make("random", n_states=3, n_actions=[2, 3], seed=7)
+    zs = games.make("random", n_states=3, n_actions=[2, 3], seed=7, zero_sum=True)
+    np.testing.assert_array_equal(zs.rewards[1], -zs.rewards[0])
+    np.testing.assert_array_equal(zs.rewards[0], general.rewards[0])
+    np.testing.assert_array_equal(zs.transitions, general.transitions)
+    assert is_zero_sum(zs) and not is_zero_sum(general)
+    assert "zero_sum=True" in zs.name and "zero_sum" not in general.name
+    for n in (1, 3):
+        with pytest.raises(ValueError, match=r"zero_sum: needs n_agents = 2"):
+            games.make("random", n_agents=n, zero_sum=True)
+    with pytest.raises(ValueError, match=r"zero_sum: must be a bool"):
+        games.make("random", zero_sum=1)
+
+
 def test_random_concentration_controls_spread() -> None:
     peaked = games.make("random", n_states=6, concentration=0.05, seed=1)
     flat = games.make("random", n_states=6, concentration=100.0, seed=1)

@@ -1,0 +1,843 @@
+r"""A smoothed tracing homotopy for AREs of general-sum robust Markov games (Def. 3.5, Eq. 13; issue 18).
+
+For agent i at state s, with V_i its robust value and ν_i(s) = π_{−i}(· | s), the stage problem of Eq. 13 is
+
+.. math::  \max_{x \in \Delta(A_i)} f_i(x), \qquad f_i(x) = \min_{q \in U(\nu_i(s), \rho_{int})} x^\top M_i(s)\, q,
+
+with M_i(s) = Q̲_i(s) = R_i + γ min_{p ∈ U(P_ab, ρ_env)} p·V_i (``rectangular``, Eq. 9) or M_i(s) = Φ_i(s; λ)
+with the pooled budget multiplier λ (``pooled``; :mod:`are_ref.bellman`). π is an ARE iff V_i = T_{π_i} V_i and
+x_i = π_i(s) maximises f_i at every (i, s). Both U families are KL balls around a base m (``kl``: m = ν; ``entropy``:
+m = uniform, radius ρ + KL(ν ‖ u)), so nature's answer is the Gibbs tilt q ∝ m e^{−c/λ}, c = M_iᵀ x, with λ the
+multiplier of the divergence constraint, λ = 0 (a vertex or face of the simplex: the LP regime) where the ball
+contains the minimising vertex. The exact best response is therefore non-smooth twice over: the agents' argmax
+(supports) and nature's corners (λ = 0, ties in c). The earlier logit homotopy smoothed only the first and stalled
+on the second.
+
+**The smoothed game.** At temperature τ > 0 (relative to the value scale sc = 1 + ΔR/(1 − γ)) both players of each
+stage are smoothed by entropy, as in the logarithmic/logit tracing procedure (Harsanyi 1975; Herings & Peeters
+2004; the QRE homotopy of McKelvey & Palfrey 1995 and of ``sgamesolver``, Eibelshäuser & Poensgen 2023):
+
+.. math::  q_\tau(c) = \arg\min_{q \in U} \; c \cdot q + \tau\, \mathrm{KL}(q \| m)
+           \;=\; m\, e^{-c/t} / Z, \quad t = \max(\tau, \lambda(c)),
+
+(Nesterov 2005 smoothing of f_i: f_{i,τ}(x) = min_U xᵀMq + τ KL(q ‖ m) is concave and differentiable, with gradient
+g = M q_τ by Danskin's theorem; the closed form holds because KL(p_t ‖ m) decreases in t, so the constraint
+binds iff its own multiplier λ exceeds τ), and the agent answers with the logit response x ∝ prior · e^{g/τ}.
+The smoothed equilibrium is the solution of the square system, per (i, s),
+
+.. math::  y_i = (g_{i,a} - g_{i,0})_{a \ge 1} / sc, \quad x_i = \mathrm{softmax}(y_i / \tau), \quad
+           V_i = x_i^\top M_i q_\tau + \tau\, \mathrm{KL}(q_\tau \| m) \;[- \lambda \rho_{env}], \quad
+           [\text{pooled: } x_i^\top d_i(\lambda_i)\, q_\tau = \rho_{env}],
+
+with the pooled multiplier λ = sc·e^ℓ maximising the concave dual G(x, λ) over λ ≥ 0 (stationarity: the budget
+spent, xᵀ d(λ) q with d = ∂Φ/∂λ, equals ρ_env, written as −½ log(spent/ρ_env) = 0, nearly linear in ℓ; where λ = 0
+already leaves the budget slack, ℓ is pinned at log 1e-10). It has no corner left: q_τ is continuous in (x, V)
+everywhere and smooth except on the surface λ(c) = τ, where only its derivative jumps. The path (y, V, λ, log τ) is
+followed by pseudo-arclength continuation (predictor along the Jacobian's null vector, Newton–Broyden corrector), from
+τ = 10 (π ≈ the prior) down. Its limit points as τ → 0 are AREs: f_{i,τ} → f_i uniformly (|f_{i,τ} − f_i| ≤ τ r),
+and the logit response's entropy gap is at most τ log A_i.
+
+**Tightening.** Every point below τ = 0.3 is *tightened*: the supports of x_i(s), nature's regime at (i, s)
+(binding: λ(c) > τ, q is the exact tilt, a smooth function of (c, ν); slack: q is a mix on the face read off
+q_τ, its own unknowns) are read off the point, and Newton's method solves the exact saddle-point conditions on
+them: g equal on the agent's support, c = Mᵀx equal on nature's face, V_i = value, the pooled λ condition. A
+solution with x ≥ 0, q ≥ 0, q ∈ U on slack faces, no off-support action better and no cheaper column for nature
+is a stage saddle point at every (i, s), and it is passed to :func:`tabular.exploitability.robust_exploitability`,
+which alone decides (computed from scratch, independently of this module).
+
+**Guarantees.** None beyond the certificate: computing a general-sum equilibrium is PPAD-hard, and the path can in
+principle turn back or be lost (the result then says so, with the best certified candidate). The first-order
+conditions above are sufficient for robust best responses where x ↦ T_x V is concave (``rectangular``); for
+``pooled`` the certificate's exact branch-and-bound best response checks them. Jacobians are forward differences
+coloured by the system's sparsity (x_j(s) and λ_i(s) reach only state s, V_i only agent i's rows), so one costs
+Σ_i (A_i − 1) + S + 2 system evaluations instead of one per unknown.
+
+Applies to two or more agents, the ``rectangular`` and ``pooled`` structures (and ``sequential`` where one source
+is off, which is rectangular), ``perturb_own`` off.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from are_ref.game import Game
+from are_ref.operators import environment_worst_case, pooled_phi
+from are_ref.spec import UncertaintySpec
+from are_ref.worst_case import in_set, worst_case
+from tabular.exploitability import ExploitabilityResult, robust_exploitability
+
+__all__ = ["TracingResult", "tracing_applies", "solve_tracing"]
+
+Array = NDArray[np.float64]
+IntArray = NDArray[np.intp]
+
+_TAU_START = 10.0
+_TAU_TIGHTEN = 0.3
+_TAU_END = 1e-9
+_THRESHOLDS = (1e-3, 3e-2, 0.2)
+_ELL_MIN = math.log(1e-10)  # the pooled multiplier's floor, λ = 1e-10 · sc
+
+
+@dataclass(frozen=True)
+class TracingResult:
+    """The outcome of :func:`solve_tracing`.
+
+    Attributes
+    ----------
+    policy : list of N float64 arrays (S, A_i)
+        The certified equilibrium, or the best candidate found (least certified exploitability; else the last
+        point of the path).
+    certificate : ExploitabilityResult | None
+        ``robust_exploitability`` of ``policy`` (None when no candidate was ever certified: the caller
+        certifies).
+    converged : bool
+        The certificate is certified and its total ≤ tol.
+    iterations : int
+        Newton iterations (correctors and tightenings) over all paths.
+    paths : int
+        Paths followed (the uniform prior first, then seeded priors while time is left).
+    message : str
+        What happened, in one sentence.
+    """
+
+    policy: list[Array]
+    certificate: ExploitabilityResult | None
+    converged: bool
+    iterations: int
+    paths: int
+    message: str
+
+
+def tracing_applies(game: Game, spec: UncertaintySpec) -> bool:
+    """True where :func:`solve_tracing` solves the right conditions: N ≥ 2, ``perturb_own`` off (or the
+    interaction off), and a structure whose stage is the rectangular or pooled max-min."""
+    if game.n_agents < 2:
+        return False
+    if spec.perturb_own and spec.interaction_on:
+        return False
+    both = spec.interaction_on and spec.environment_on
+    return not (spec.structure == "sequential" and both)
+
+
+# ----------------------------------------------------------------------------------------------------
+# The stage pieces
+
+
+class _Model:
+    """Per-agent arrays and the stage pieces: M_i(V, λ), nature's (smoothed or exact) answer."""
+
+    def __init__(self, game: Game, spec: UncertaintySpec) -> None:
+        self.game, self.spec = game, spec
+        self.N, self.S, self.gamma = game.n_agents, game.n_states, float(game.gamma)
+        self.counts = tuple(game.action_counts)
+        self.views = [game.agent_view(i) for i in range(self.N)]
+        self.R = [np.asarray(v.rewards, dtype=np.float64) for v in self.views]
+        self.P = [np.asarray(v.transitions, dtype=np.float64) for v in self.views]
+        self.n_other = [int(r.shape[2]) for r in self.R]
+        self.sc = 1.0 + float(np.ptp(game.rewards)) / (1.0 - self.gamma)
+        self.pooled = bool(spec.structure == "pooled" and spec.environment_on and spec.rho_env
+                           and self.gamma > 0)
+        self.rho_env = float(spec.rho_env) if spec.rho_env is not None else 0.0
+        self.rho_int = spec.rho_int
+        self._cache: list[dict[tuple[bytes, bytes], tuple[Array, Array | None]]] = [{} for _ in range(self.N)]
+
+    def stage_matrix(self, i: int, V: Array, lam: Array | None) -> tuple[Array, Array | None]:
+        """M_i (S, k, n) at agent i's value V (S,) (absolute units) and, for pooled, λ (S,); with d = ∂Φ/∂λ."""
+        key = (V.tobytes(), b"" if lam is None else lam.tobytes())
+        cache = self._cache[i]
+        hit = cache.get(key)
+        if hit is not None:
+            return hit
+        out: tuple[Array, Array | None]
+        if self.pooled:
+            assert lam is not None
+            ph = pooled_phi(self.R[i], self.P[i], self.gamma, V, np.maximum(lam, 0.0), self.spec.family)
+            out = (ph.phi, ph.d)
+        else:
+            env = environment_worst_case(self.R[i], self.P[i], self.gamma, V, self.spec)
+            out = (env.q_robust, None)
+        if len(cache) >= 16:
+            cache.clear()
+        cache[key] = out
+        return out
+
+    def base(self, nu: Array) -> Array:
+        """The KL ball's base m: ν (kl) or uniform (entropy)."""
+        if self.spec.family == "kl":
+            return nu
+        return np.full_like(nu, 1.0 / nu.shape[1])
+
+    def radius(self, nu: Array) -> tuple[Array, Array]:
+        """The KL ball (base m (B, n), radius r (B,)) of the family's interaction set around ν (B, n)."""
+        assert self.rho_int is not None
+        if self.spec.family == "kl":
+            return nu, np.full(nu.shape[0], self.rho_int)
+        n = nu.shape[1]
+        m = np.full_like(nu, 1.0 / n)
+        return m, np.maximum(self.rho_int + _kl(nu, m), 0.0)
+
+    def nature(self, c: Array, nu: Array, tau_abs: float) -> tuple[Array, Array, Array]:
+        """q_τ (B, n), KL(q_τ ‖ m) (B,) and t − τ ≥ 0 (B,) for costs c (B, n) and nominal ν; τ = 0: the exact
+        answer of :func:`are_ref.worst_case.worst_case` (then the third output is its multiplier λ(c)).
+
+        q_τ = the Gibbs tilt of m at t = max(τ, λ(c)); since KL(p_t ‖ m) decreases in t, λ(c) ≤ τ iff the tilt
+        at τ is in the ball, and only the other rows need the exact multiplier (``worst_case``)."""
+        B = c.shape[0]
+        if self.rho_int is None:
+            return nu, np.zeros(B), np.zeros(B)
+        if tau_abs <= 0.0:
+            wc = worst_case(c, nu, self.rho_int, self.spec.family)
+            q = np.asarray(wc.p)
+            return q, _kl(q, self.base(nu)), np.asarray(wc.multiplier, dtype=np.float64)
+        m, r = self.radius(nu)
+        with np.errstate(divide="ignore"):
+            logm = np.where(m > 0, np.log(np.where(m > 0, m, 1.0)), -np.inf)
+        a = logm - (c - np.min(np.where(m > 0, c, np.inf), axis=1, keepdims=True)) / tau_abs
+        a -= np.max(a, axis=1, keepdims=True)
+        e = np.exp(a)
+        q = e / e.sum(axis=1, keepdims=True)
+        d = _kl(q, m)
+        excess = np.zeros(B)
+        bind = d > r
+        if np.any(bind):
+            wc = worst_case(c[bind], nu[bind], self.rho_int, self.spec.family)
+            q[bind] = wc.p
+            d[bind] = _kl(q[bind], m[bind])
+            excess[bind] = np.maximum(np.asarray(wc.multiplier) - tau_abs, 0.0)
+        return q, d, excess
+
+
+    def nature_many(self, cs: list[Array], nus: list[Array], tau_abs: float) -> list[tuple[Array, Array, Array]]:
+        """:meth:`nature` for every agent's rows in one batch per row length (one ``worst_case`` call)."""
+        out: list[tuple[Array, Array, Array] | None] = [None] * len(cs)
+        by_n: dict[int, list[int]] = {}
+        for i, c in enumerate(cs):
+            by_n.setdefault(c.shape[1], []).append(i)
+        for members in by_n.values():
+            q, d, ex = self.nature(np.concatenate([cs[i] for i in members]),
+                                   np.concatenate([nus[i] for i in members]), tau_abs)
+            off = 0
+            for i in members:
+                b = cs[i].shape[0]
+                out[i] = (q[off:off + b], d[off:off + b], ex[off:off + b])
+                off += b
+        return [o for o in out if o is not None]
+
+
+def _kl(q: Array, m: Array) -> Array:
+    """KL(q ‖ m) row by row (0 log 0 = 0), ≥ 0."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(q > 0, q * (np.log(np.where(q > 0, q, 1.0)) - np.log(np.where(m > 0, m, 1.0))), 0.0)
+    return np.maximum(np.sum(t, axis=1), 0.0)
+
+
+def _lam_of(ell: Array, sc: float) -> Array:
+    """λ = sc · e^ℓ, with ℓ clipped to [ℓ_min − 20, log 1e6] (Newton iterates may overshoot)."""
+    return sc * np.exp(np.clip(ell, _ELL_MIN - 20.0, math.log(1e6)))
+
+
+def _lam_rows(m: _Model, V: Array, pol: list[Array], nus: list[Array], ell: Array, spent: list[Array],
+              tau_abs: float) -> list[Array]:
+    """The pooled multiplier's equations (N agents × S states), in ℓ = log(λ / sc): −½ log(spent / ρ_env) where
+    the budget binds (spent = xᵀ d(λ) q, nonincreasing in λ: the dual G is concave), and ℓ − ℓ_min (λ ≈ 0) where
+    even λ = 0 leaves it slack. In ℓ the binding equation is nearly linear (spent ≈ C λ⁻² for large λ).
+    V (N, S) absolute, ell (N, S)."""
+    zero = np.zeros(m.S)
+    Ms, ds, cs = [], [], []
+    for i in range(m.N):
+        M0, d0 = m.stage_matrix(i, V[i], zero)
+        assert d0 is not None
+        Ms.append(M0)
+        ds.append(d0)
+        cs.append(np.einsum("sab,sa->sb", M0, pol[i]))
+    nat = m.nature_many(cs, nus, tau_abs)
+    out = []
+    for i in range(m.N):
+        spent0 = np.einsum("sa,sab,sb->s", pol[i], ds[i], nat[i][0])
+        binding = -0.5 * np.log(np.maximum(spent[i], 1e-300) / m.rho_env)
+        out.append(np.where(spent0 <= m.rho_env, ell[i] - _ELL_MIN, binding))
+    return out
+
+
+# ----------------------------------------------------------------------------------------------------
+# Coloured finite-difference Jacobians and Newton's method
+
+
+@dataclass(frozen=True)
+class _Pattern:
+    """Sparsity of a system: every column is local to a state (x, q, λ at s) or is V_i(s'); every row belongs to
+    an (agent, state). A local column at s reaches the rows of state s; V_i(s') reaches agent i's rows."""
+
+    col_state: IntArray  # state of a local column, −1 for a V column
+    col_agent: IntArray  # agent of a V column, −1 for a local one
+    col_group: IntArray  # colour
+    row_state: IntArray
+    row_agent: IntArray
+    n_groups: int
+
+
+def _pattern(local_states: list[int], v_agents: list[int], v_states: list[int], row_state: list[int],
+             row_agent: list[int]) -> _Pattern:
+    ordinal: dict[int, int] = {}
+    groups = []
+    for s in local_states:
+        o = ordinal.get(s, 0)
+        ordinal[s] = o + 1
+        groups.append(o)
+    n_local = max(ordinal.values(), default=0)
+    groups += [n_local + s for s in v_states]
+    cs = np.array(local_states + [-1] * len(v_agents), dtype=np.intp)
+    ca = np.array([-1] * len(local_states) + v_agents, dtype=np.intp)
+    n_groups = n_local + (max(v_states) + 1 if v_states else 0)
+    return _Pattern(cs, ca, np.array(groups, dtype=np.intp), np.array(row_state, dtype=np.intp),
+                    np.array(row_agent, dtype=np.intp), n_groups)
+
+
+def _jacobian(F: Callable[[Array], Array], z: Array, Fz: Array, pat: _Pattern, h: Array) -> tuple[Array, int]:
+    """Forward-difference Jacobian of F at z (columns of ``pat`` plus any trailing dense columns), with steps h."""
+    n_pat = pat.col_group.size
+    J = np.zeros((Fz.size, z.size))
+    evals = 0
+    for gidx in range(pat.n_groups):
+        cols = np.flatnonzero(pat.col_group == gidx)
+        if cols.size == 0:
+            continue
+        dz = np.zeros(z.size)
+        dz[cols] = h[cols]
+        dF = F(z + dz) - Fz
+        evals += 1
+        for col in cols:
+            rows = ((pat.row_state == pat.col_state[col]) if pat.col_state[col] >= 0
+                    else (pat.row_agent == pat.col_agent[col]))
+            J[rows, col] = dF[rows] / h[col]
+    for c in range(n_pat, z.size):  # dense columns (log τ)
+        dz = np.zeros(z.size)
+        dz[c] = h[c]
+        J[:, c] = (F(z + dz) - Fz) / h[c]
+        evals += 1
+    return J, evals
+
+
+def _newton(F: Callable[[Array], Array], jac: Callable[[Array, Array], Array], z0: Array, max_iter: int,
+            ftol: float, deadline: float) -> tuple[Array, bool, int]:
+    """Newton's method with Broyden updates between Jacobians and backtracking on ‖F‖₂."""
+    z = z0.copy()
+    Fz = F(z)
+    J: Array | None = None
+    its = 0
+    fresh = False
+    for its in range(1, max_iter + 1):
+        if not np.all(np.isfinite(Fz)):
+            return z, False, its
+        if np.max(np.abs(Fz)) <= ftol:
+            return z, True, its
+        if time.monotonic() > deadline:
+            return z, False, its
+        if J is None:
+            J = jac(z, Fz)
+            fresh = True
+        try:
+            step = np.linalg.solve(J, -Fz)
+        except np.linalg.LinAlgError:
+            step = np.linalg.lstsq(J, -Fz, rcond=None)[0]
+        if not np.all(np.isfinite(step)):
+            step = np.linalg.lstsq(J, -Fz, rcond=None)[0]
+        norm0 = float(np.linalg.norm(Fz))
+        t = 1.0
+        accepted = False
+        zn, Fn = z, Fz
+        for _ in range(10):
+            zn = z + t * step
+            Fn = F(zn)
+            if np.all(np.isfinite(Fn)) and np.linalg.norm(Fn) < (1.0 - 1e-4 * t) * norm0:
+                accepted = True
+                break
+            t *= 0.5
+        if not accepted:
+            if not fresh:
+                J = None  # refresh the Jacobian once before giving up
+                continue
+            return z, False, its
+        s = zn - z
+        y = Fn - Fz
+        J = J + np.outer(y - J @ s, s) / float(s @ s)
+        fresh = False
+        z, Fz = zn, Fn
+    return z, bool(np.all(np.isfinite(Fz)) and np.max(np.abs(Fz)) <= ftol), its
+
+
+def _tangent(J: Array, prev: Array | None) -> Array:
+    """The unit null vector of the D × (D + 1) Jacobian, oriented along ``prev`` (or toward decreasing τ)."""
+    _, _, vt = np.linalg.svd(J)
+    t = vt[-1]
+    if prev is not None:
+        if float(t @ prev) < 0:
+            t = -t
+    elif t[-1] > 0:
+        t = -t
+    return t / np.linalg.norm(t)
+
+
+# ----------------------------------------------------------------------------------------------------
+# The smoothed system
+
+
+class _Smoothed:
+    """The smoothed equilibrium system H(z, log τ) = 0 (module docstring); z = (y, V/sc[, λ/sc])."""
+
+    def __init__(self, model: _Model, log_prior: list[Array]) -> None:
+        self.m = model
+        self.log_prior = log_prior
+        N, S, counts = model.N, model.S, model.counts
+        # unknown layout: per state s, per agent i: y_i(s, 1..k_i−1) then λ_i(s) (pooled); then V (N, S)
+        local_states: list[int] = []
+        self.y_idx: list[IntArray] = []  # per agent (S, k−1) indices into z
+        self.lam_idx = np.full((N, S), -1, dtype=np.intp)
+        y_idx = [np.zeros((S, a - 1), dtype=np.intp) for a in counts]
+        pos = 0
+        for s in range(S):
+            for i in range(N):
+                y_idx[i][s] = np.arange(pos, pos + counts[i] - 1)
+                pos += counts[i] - 1
+                local_states += [s] * (counts[i] - 1)
+                if model.pooled:
+                    self.lam_idx[i, s] = pos
+                    pos += 1
+                    local_states.append(s)
+        self.y_idx = y_idx
+        self.V_idx = pos + np.arange(N * S).reshape(N, S)
+        self.D = pos + N * S
+        # residual rows in the same order as the unknowns (row of y_i(s, a) is (i, s), ...)
+        row_state, row_agent = [], []
+        for s in range(S):
+            for i in range(N):
+                n_rows = counts[i] - 1 + (1 if model.pooled else 0)
+                row_state += [s] * n_rows
+                row_agent += [i] * n_rows
+        for i in range(N):
+            row_state += list(range(S))
+            row_agent += [i] * S
+        # local columns: those before pos, the agent of each for rows only
+        self.pattern = _pattern(local_states, [i for i in range(N) for _ in range(S)],
+                                [s for _ in range(N) for s in range(S)], row_state, row_agent)
+
+    def policy(self, z: Array, tau: float) -> list[Array]:
+        out = []
+        for i in range(self.m.N):
+            y = z[self.y_idx[i]]
+            a = np.concatenate([np.zeros((y.shape[0], 1)), y], axis=1) / tau + self.log_prior[i]
+            a -= a.max(axis=1, keepdims=True)
+            e = np.exp(a)
+            out.append(e / e.sum(axis=1, keepdims=True))
+        return out
+
+    def parts(self, z: Array, tau: float) -> tuple[list[Array], list[Array], list[Array], list[Array], list[Array],
+                                                   list[Array], list[Array]]:
+        """Policy, M, d, q, KL, nature's exact λ(c), and g for every agent at (z, τ)."""
+        m = self.m
+        pol = self.policy(z, tau)
+        V = z[self.V_idx] * m.sc
+        Ms, ds, cs, nus = [], [], [], []
+        for i in range(m.N):
+            lam = _lam_of(z[self.lam_idx[i]], m.sc) if m.pooled else None
+            M, d = m.stage_matrix(i, V[i], lam)
+            Ms.append(M)
+            ds.append(d if d is not None else np.zeros(0))
+            cs.append(np.einsum("sab,sa->sb", M, pol[i]))
+            nus.append(m.views[i].joint_other(pol))
+        nat = m.nature_many(cs, nus, tau * m.sc)
+        qs = [n_[0] for n_ in nat]
+        Ds = [n_[1] for n_ in nat]
+        lams = [n_[2] for n_ in nat]
+        gs = [np.einsum("sab,sb->sa", M, q) for M, q in zip(Ms, qs, strict=True)]
+        return pol, Ms, ds, qs, Ds, lams, gs
+
+    def H(self, w: Array) -> Array:
+        tau = math.exp(float(w[-1]))
+        z = w[:-1]
+        m = self.m
+        pol, Ms, ds, qs, Ds, _, gs = self.parts(z, tau)
+        out = np.empty(self.D)
+        if m.pooled:
+            spent = [np.einsum("sa,sab,sb->s", pol[i], ds[i], qs[i]) for i in range(m.N)]
+            nus = [m.views[i].joint_other(pol) for i in range(m.N)]
+            lam_rows = _lam_rows(m, z[self.V_idx] * m.sc, pol, nus, z[self.lam_idx], spent, tau * m.sc)
+        for i in range(m.N):
+            g = gs[i] / m.sc
+            out[self.y_idx[i]] = z[self.y_idx[i]] - (g[:, 1:] - g[:, :1])
+            val = np.sum(pol[i] * gs[i], axis=1) + tau * m.sc * Ds[i]
+            if m.pooled:
+                out[self.lam_idx[i]] = lam_rows[i]
+                val = val - _lam_of(z[self.lam_idx[i]], m.sc) * m.rho_env
+            out[self.V_idx[i]] = z[self.V_idx[i]] - val / m.sc
+        return out
+
+    def steps(self, w: Array) -> Array:
+        tau = math.exp(float(w[-1]))
+        h = 1e-7 * np.maximum(1.0, np.abs(w))
+        for i in range(self.m.N):
+            h[self.y_idx[i]] = 1e-7 * min(1.0, max(tau, 1e-6))
+        h[-1] = 1e-7
+        return h
+
+    def jac(self, w: Array, Hw: Array) -> Array:
+        J, _ = _jacobian(self.H, w, Hw, self.pattern, self.steps(w))
+        return J
+
+
+# ----------------------------------------------------------------------------------------------------
+# Tightening: the exact conditions on given supports and nature regimes
+
+
+class _Exact:
+    """The exact saddle-point conditions on the supports σ_i(s) and nature's slack faces ς_i(s)."""
+
+    def __init__(self, model: _Model, supports: list[NDArray[np.bool_]], faces: list[NDArray[np.bool_] | None]):
+        self.m = model
+        N, S = model.N, model.S
+        self.sup = [[np.flatnonzero(supports[i][s]) for s in range(S)] for i in range(N)]
+        self.face: list[list[IntArray | None]] = []
+        for i in range(N):
+            fi = faces[i]
+            self.face.append([None if fi is None or not fi[s].any() else np.flatnonzero(fi[s]) for s in range(S)])
+        local_states: list[int] = []
+        row_state: list[int] = []
+        row_agent: list[int] = []
+        self.x_idx: list[list[IntArray]] = [[np.zeros(0, dtype=np.intp)] * S for _ in range(N)]
+        self.q_idx: list[list[IntArray]] = [[np.zeros(0, dtype=np.intp)] * S for _ in range(N)]
+        self.lam_idx = np.full((N, S), -1, dtype=np.intp)
+        pos = 0
+        for s in range(S):
+            for i in range(N):
+                nx = len(self.sup[i][s]) - 1
+                self.x_idx[i][s] = np.arange(pos, pos + nx)
+                pos += nx
+                f = self.face[i][s]
+                nq = 0 if f is None else len(f) - 1
+                self.q_idx[i][s] = np.arange(pos, pos + nq)
+                pos += nq
+                n_loc = nx + nq
+                if model.pooled:
+                    self.lam_idx[i, s] = pos
+                    pos += 1
+                    n_loc += 1
+                local_states += [s] * n_loc
+                row_state += [s] * n_loc
+                row_agent += [i] * n_loc
+        self.V_idx = pos + np.arange(N * S).reshape(N, S)
+        for i in range(N):
+            row_state += list(range(S))
+            row_agent += [i] * S
+        self.D = pos + N * S
+        self.pattern = _pattern(local_states, [i for i in range(N) for _ in range(S)],
+                                [s for _ in range(N) for s in range(S)], row_state, row_agent)
+
+    def pack(self, pol: list[Array], qs: list[Array], V: Array, lam: Array | None) -> Array:
+        z = np.zeros(self.D)
+        for i in range(self.m.N):
+            for s in range(self.m.S):
+                ix = self.sup[i][s]
+                xs = pol[i][s, ix] / pol[i][s, ix].sum()
+                z[self.x_idx[i][s]] = xs[1:]
+                f = self.face[i][s]
+                if f is not None:
+                    qf = qs[i][s, f] / max(qs[i][s, f].sum(), 1e-300)
+                    z[self.q_idx[i][s]] = qf[1:]
+                if self.m.pooled and lam is not None:
+                    z[self.lam_idx[i, s]] = lam[i, s]
+        z[self.V_idx] = V
+        return z
+
+    def policy(self, z: Array) -> list[Array]:
+        out = []
+        for i, a in enumerate(self.m.counts):
+            x = np.zeros((self.m.S, a))
+            for s in range(self.m.S):
+                ix = self.sup[i][s]
+                free = z[self.x_idx[i][s]]
+                x[s, ix[1:]] = free
+                x[s, ix[0]] = 1.0 - free.sum()
+            out.append(x)
+        return out
+
+    def parts(self, z: Array) -> tuple[list[Array], list[Array], list[Array], list[Array], list[Array]]:
+        """Policy, M, d, q and g at z (nature: the exact tilt where binding, the face mix where slack)."""
+        m = self.m
+        pol = self.policy(z)
+        V = z[self.V_idx] * m.sc
+        Ms, ds, cs, nus = [], [], [], []
+        for i in range(m.N):
+            lam = _lam_of(z[self.lam_idx[i]], m.sc) if m.pooled else None
+            M, d = m.stage_matrix(i, V[i], lam)
+            nu = np.clip(m.views[i].joint_other(pol), 0.0, None)
+            Ms.append(M)
+            ds.append(d if d is not None else np.zeros(0))
+            cs.append(np.einsum("sab,sa->sb", M, pol[i]))
+            nus.append(nu / nu.sum(axis=1, keepdims=True))
+        qs = [np.array(n_[0]) for n_ in m.nature_many(cs, nus, 0.0)]
+        for i in range(m.N):
+            for s in range(m.S):
+                f = self.face[i][s]
+                if f is not None:
+                    free = z[self.q_idx[i][s]]
+                    qs[i][s] = 0.0
+                    qs[i][s, f[1:]] = free
+                    qs[i][s, f[0]] = 1.0 - free.sum()
+        gs = [np.einsum("sab,sb->sa", M, q) for M, q in zip(Ms, qs, strict=True)]
+        return pol, Ms, ds, qs, gs
+
+    def F(self, z: Array) -> Array:
+        m = self.m
+        if any(np.any(p < -1e-9) for p in self.policy(z)):
+            return np.full(self.D, np.nan)
+        pol, Ms, ds, qs, gs = self.parts(z)
+        out = np.empty(self.D)
+        if m.pooled:
+            spent = [np.einsum("sa,sab,sb->s", pol[i], ds[i], qs[i]) for i in range(m.N)]
+            nus = []
+            for i in range(m.N):
+                nu = np.clip(m.views[i].joint_other(pol), 0.0, None)
+                nus.append(nu / nu.sum(axis=1, keepdims=True))
+            lam_rows = _lam_rows(m, z[self.V_idx] * m.sc, pol, nus, z[self.lam_idx], spent, 0.0)
+        for i in range(m.N):
+            g = gs[i] / m.sc
+            c = np.einsum("sab,sa->sb", Ms[i], pol[i]) / m.sc
+            for s in range(m.S):
+                ix = self.sup[i][s]
+                out[self.x_idx[i][s]] = g[s, ix[1:]] - g[s, ix[0]]
+                f = self.face[i][s]
+                if f is not None:
+                    out[self.q_idx[i][s]] = c[s, f[1:]] - c[s, f[0]]
+            val = np.sum(pol[i] * gs[i], axis=1)
+            if m.pooled:
+                out[self.lam_idx[i]] = lam_rows[i]
+                val = val - _lam_of(z[self.lam_idx[i]], m.sc) * m.rho_env
+            out[self.V_idx[i]] = z[self.V_idx[i]] - val / m.sc
+        return out
+
+    def jac(self, z: Array, Fz: Array) -> Array:
+        h = 1e-7 * np.maximum(1.0, np.abs(z))
+        J, _ = _jacobian(self.F, z, Fz, self.pattern, h)
+        return J
+
+    def valid(self, z: Array) -> tuple[list[Array], bool]:
+        """The policy at z and whether z is a stage saddle point at every (i, s) (see the module docstring)."""
+        m = self.m
+        pol, Ms, _, qs, gs = self.parts(z)
+        ok = all(np.all(p >= -1e-10) for p in pol) and all(np.all(q >= -1e-10) for q in qs)
+        pol = [np.clip(p, 0.0, None) / np.clip(p, 0.0, None).sum(axis=1, keepdims=True) for p in pol]
+        if not ok:
+            return pol, False
+        atol = 1e-9 * m.sc
+        for i in range(m.N):
+            g = gs[i]
+            v = np.sum(pol[i] * g, axis=1)
+            if np.any(g > v[:, None] + atol):
+                return pol, False
+            if m.rho_int is None:
+                continue
+            nu = m.views[i].joint_other(pol)
+            c = np.einsum("sab,sa->sb", Ms[i], pol[i])
+            for s in range(m.S):
+                f = self.face[i][s]
+                if f is None:
+                    continue
+                q = np.clip(qs[i][s], 0.0, None)
+                if not bool(in_set(q, nu[s], m.rho_int, m.spec.family, atol=1e-9)):
+                    return pol, False
+                mb = m.base(nu[s:s + 1])[0] > 0
+                if np.any(c[s][mb] < float(c[s] @ q) - atol):
+                    return pol, False
+        return pol, True
+
+
+# ----------------------------------------------------------------------------------------------------
+# The solver
+
+
+def _certify(game: Game, spec: UncertaintySpec, policy: list[Array], tol: float) -> tuple[ExploitabilityResult, bool]:
+    cert = robust_exploitability(game, policy, spec, eps=min(1e-8, 0.01 * tol), tol=min(1e-10, 0.01 * tol))
+    return cert, bool(cert.certified and cert.total <= tol)
+
+
+class _Search:
+    """Book-keeping shared by the paths of one call: the best certified candidate, the tried keys, the clock."""
+
+    def __init__(self, game: Game, spec: UncertaintySpec, tol: float, deadline: float) -> None:
+        self.game, self.spec, self.tol, self.deadline = game, spec, tol, deadline
+        self.best: tuple[list[Array], ExploitabilityResult] | None = None
+        self.tried: set[bytes] = set()
+        self.iterations = 0
+        self.certificates = 0
+
+    def offer(self, policy: list[Array]) -> bool:
+        cert, ok = _certify(self.game, self.spec, policy, self.tol)
+        self.certificates += 1
+        if self.best is None or cert.total < self.best[1].total:
+            self.best = (policy, cert)
+        return ok
+
+
+def _tighten(model: _Model, sm: _Smoothed, w: Array, search: _Search) -> bool:
+    """Read supports and nature's faces off the path point w; solve the exact conditions; certify."""
+    tau = math.exp(float(w[-1]))
+    z = w[:-1]
+    pol, _, _, qs, _, lams, _ = sm.parts(z, tau)
+    V = z[sm.V_idx]
+    lam = z[sm.lam_idx] if model.pooled else None
+    for thr in _THRESHOLDS:
+        supports = [p >= thr * p.max(axis=1, keepdims=True) for p in pol]
+        faces: list[NDArray[np.bool_] | None] = []
+        for i in range(model.N):
+            if model.rho_int is None:
+                faces.append(None)
+                continue
+            slack = lams[i] <= 0.0
+            fc = (qs[i] >= thr * qs[i].max(axis=1, keepdims=True)) & slack[:, None]
+            faces.append(fc)
+        key = b"".join(s.tobytes() for s in supports) + b"|" + b"".join(
+            b"-" if f is None else f.tobytes() for f in faces)
+        if key in search.tried:
+            continue
+        search.tried.add(key)
+        ex = _Exact(model, supports, faces)
+        z0 = ex.pack(pol, qs, V, lam)
+        zt, ok, its = _newton(ex.F, ex.jac, z0, 15, 1e-13, search.deadline)
+        search.iterations += its
+        if not ok:
+            continue
+        tight, valid = ex.valid(zt)
+        if not valid:
+            continue
+        if search.offer(tight):
+            return True
+    return False
+
+
+def _follow(model: _Model, search: _Search, seed: int, max_iter: int) -> tuple[bool, list[Array], str]:
+    """One path from τ = 10 with the prior of ``seed`` (0: uniform). Returns (certified, last policy, why)."""
+    S, counts = model.S, model.counts
+    if seed == 0:
+        log_prior = [np.zeros((S, a)) for a in counts]
+    else:
+        rng = np.random.default_rng(seed)
+        log_prior = [np.log(rng.dirichlet(np.ones(a), size=S)) for a in counts]
+    sm = _Smoothed(model, log_prior)
+    mu = math.log(_TAU_START)
+    # start: the prior's logit response at τ = 10; V from a few fixed-point sweeps of the smoothed system
+    z = np.zeros(sm.D)
+    for _ in range(3):
+        w = np.append(z, mu)
+        r = sm.H(w)
+        z = z - r  # H = z − (…): one Picard sweep per round
+    z, ok, its = _newton(lambda v: sm.H(np.append(v, mu)),
+                         lambda v, Hv: sm.jac(np.append(v, mu), Hv)[:, :-1], z, 40, 1e-12, search.deadline)
+    search.iterations += its
+    last = sm.policy(z, _TAU_START)
+    if not ok:
+        return False, last, f"Newton failed at the start of the path (tau = {_TAU_START:g})"
+    w = np.append(z, mu)
+    Hw = sm.H(w)
+    t_dir = _tangent(sm.jac(w, Hw), None)
+    step, step_max, step_min = 0.5, 3.0, 1e-5
+    path_its = 0
+    while True:
+        if time.monotonic() > search.deadline:
+            return False, last, f"time budget spent (reached tau = {math.exp(w[-1]):.2g})"
+        if path_its >= max_iter:
+            return False, last, f"iteration budget spent (reached tau = {math.exp(w[-1]):.2g})"
+        wp = w + step * t_dir
+
+        def G(v: Array, wp: Array = wp, t_dir: Array = t_dir) -> Array:
+            return np.append(sm.H(v), t_dir @ (v - wp))
+
+        def GJ(v: Array, Gv: Array, t_dir: Array = t_dir) -> Array:
+            return np.vstack([sm.jac(v, Gv[:-1]), t_dir[None, :]])
+
+        wn, ok, its = _newton(G, GJ, wp, 8, 1e-9, search.deadline)
+        search.iterations += its
+        path_its += its
+        if not ok or abs(wn[-1] - w[-1]) > 3.0:
+            step *= 0.5
+            if step < step_min:
+                return False, last, f"the path was lost (reached tau = {math.exp(w[-1]):.2g})"
+            continue
+        Hn = sm.H(wn)
+        t_new = _tangent(sm.jac(wn, Hn), wn - w)
+        w = wn
+        t_dir = t_new
+        step = min(step * (1.6 if its <= 4 else 1.0), step_max)
+        tau = math.exp(float(w[-1]))
+        last = sm.policy(w[:-1], tau)
+        if tau < _TAU_END:
+            return False, last, "reached tau = 1e-9 without a certified equilibrium"
+        if tau <= _TAU_TIGHTEN and _tighten(model, sm, w, search):
+            return True, last, f"tightened at tau = {tau:.2g}"
+
+
+def solve_tracing(
+    game: Game,
+    spec: UncertaintySpec,
+    *,
+    tol: float = 1e-6,
+    max_iter: int = 2000,
+    seed: int = 0,
+    time_limit: float = 45.0,
+    max_paths: int = 4,
+) -> TracingResult:
+    """An ARE of ``game`` under ``spec`` by the smoothed tracing homotopy and exact tightening (module docstring).
+
+    Args:
+        game: N ≥ 2 agents.
+        spec: ``rectangular`` or ``pooled`` (or ``sequential`` with a source off), ``perturb_own`` off.
+        tol: the certificate's total below which a candidate is accepted.
+        max_iter: Newton iterations per path.
+        seed: the first path's prior (0: uniform; k > 0: Dirichlet(1) from ``default_rng(k)``); further paths use
+            seed + 1, seed + 2, ... while time is left.
+        time_limit: wall-clock seconds for the whole call (the certificate of the last candidate excluded).
+        max_paths: at most this many paths.
+
+    Returns:
+        :class:`TracingResult` (``converged`` False, with the best candidate and its certificate, when no
+        path certified).
+
+    Raises:
+        ValueError: a game or spec this method does not apply to, or bad budgets.
+    """
+    if not tracing_applies(game, spec):
+        raise ValueError("tracing: needs N >= 2, perturb_own off and a rectangular or pooled stage "
+                         f"(got N = {game.n_agents}, {spec.label()})")
+    if not (math.isfinite(time_limit) and time_limit > 0):
+        raise ValueError(f"time_limit: must be positive, got {time_limit!r}")
+    if isinstance(max_paths, bool) or not isinstance(max_paths, int) or max_paths < 1:
+        raise ValueError(f"max_paths: must be an integer >= 1, got {max_paths!r}")
+    model = _Model(game, spec)
+    search = _Search(game, spec, tol, time.monotonic() + time_limit)
+    why = ""
+    last: list[Array] = [np.full((game.n_states, a), 1.0 / a) for a in game.action_counts]
+    paths = 0
+    for k in range(max_paths):
+        if time.monotonic() > search.deadline:
+            break
+        paths += 1
+        ok, last, why = _follow(model, search, seed + k, max_iter)
+        if ok:
+            assert search.best is not None
+            pol, cert = search.best
+            return TracingResult(pol, cert, True, search.iterations, paths,
+                                 f"Smoothed tracing homotopy, path {paths} ({why}), exact saddle-point "
+                                 f"conditions on its supports and nature's faces, certified.")
+    if search.best is not None:
+        pol, cert = search.best
+        return TracingResult(pol, cert, False, search.iterations, paths,
+                             f"Smoothed tracing homotopy: no path certified ({paths} path(s); last: {why}); "
+                             f"the best tightened candidate is returned.")
+    return TracingResult(last, None, False, search.iterations, paths,
+                         f"Smoothed tracing homotopy: no path certified ({paths} path(s); last: {why}); the "
+                         f"last point of the path is returned.")
