@@ -44,6 +44,7 @@ __all__ = [
     "PooledRows",
     "SetFamily",
     "get_family",
+    "kl_ball",
     "kl_to_uniform",
     "register_family",
     "registered_families",
@@ -99,7 +100,8 @@ class PooledPhi:
 
 
 class PooledRows(Protocol):
-    """The per-sweep data of Φ_ab(λ) = R_ab + min_p (γ p·V + λ d_ab(p)) for one agent (:meth:`SetFamily.pooled_rows`)."""
+    """The per-sweep data of Φ_ab(λ) = R_ab + min_p (γ p·V + λ d_ab(p)) for one agent
+    (:meth:`SetFamily.pooled_rows`)."""
 
     def phi(self, states: Index, lam: Array, need_p: bool = False) -> PooledPhi:
         """Φ for rows ``states`` (B,) at multipliers ``lam`` (B, K) ≥ 0: arrays (B, K, k, n[, S])."""
@@ -353,6 +355,11 @@ def get_family(name: str) -> SetFamily:
     if fam is None:
         raise ValueError(f"unknown uncertainty family {name!r}: expected one of {', '.join(_REGISTRY)}")
     return fam
+
+
+def kl_ball(nominal: ArrayLike, rho: ArrayLike, family: str) -> tuple[Array, Array]:
+    """The KL ball (base m (..., n), radius r (...,)) equal to the set U(ν, ρ) of the family named ``family``."""
+    return get_family(family).kl_ball(nominal, rho)
 
 
 def registered_families() -> tuple[str, ...]:

@@ -5,7 +5,8 @@ See ``docs/formulation.md`` for the definitions. In short, for agent i at state 
 - the others' joint action distribution q(· | s) within U(π_{−i}(· | s), ρ_int)  (interaction, Eq. 8), and
 - the transition rows P̄(· | s, a) within U(P(· | s, a), ρ_env)                    (environment, Eq. 9),
 
-where U is the ``family`` (``"entropy"``: H(ν) − H(p) ≤ ρ, the paper's sets; ``"kl"``: KL(p ‖ ν) ≤ ρ), and the
+where U is the ``family`` (``"entropy"``: H(ν) − H(p) ≤ ρ, the paper's sets; ``"kl"``: KL(p ‖ ν) ≤ ρ; any family
+registered in :mod:`are_ref.sets`), and the
 ``structure`` says how the two sources are combined (``"rectangular"``, ``"sequential"``, ``"pooled"``). A radius of
 ``None`` switches the source off, which for the entropy family is not the same as radius 0 (Eq. 8 at ρ = 0 still
 admits every p at least as entropic as ν).
@@ -13,22 +14,22 @@ admits every p at least as entropic as ν).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, TypeAlias
 
-__all__ = ["UncertaintySpec", "FAMILIES", "STRUCTURES", "Family", "Structure"]
+from are_ref.sets import FAMILIES, SetFamily, get_family, validate_radius
 
-Family = Literal["entropy", "kl"]
+__all__ = ["UncertaintySpec", "FAMILIES", "STRUCTURES", "Family", "Structure", "check_family"]
+
+#: A family name: one of :data:`~are_ref.sets.FAMILIES` or a family registered in :mod:`are_ref.sets`.
+Family: TypeAlias = str
 Structure = Literal["rectangular", "sequential", "pooled"]
-FAMILIES: tuple[str, ...] = ("entropy", "kl")
 STRUCTURES: tuple[str, ...] = ("rectangular", "sequential", "pooled")
 
 
 def check_family(family: str) -> None:
-    """Raise ValueError unless ``family`` is one of :data:`FAMILIES`."""
-    if family not in FAMILIES:
-        raise ValueError(f"unknown uncertainty family {family!r}: expected one of {', '.join(FAMILIES)}")
+    """Raise ValueError unless ``family`` is a registered family (:func:`are_ref.sets.get_family`)."""
+    get_family(family)
 
 
 def _check_radius(name: str, value: float | None) -> float | None:
@@ -36,10 +37,7 @@ def _check_radius(name: str, value: float | None) -> float | None:
         return None
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ValueError(f"{name} must be a float ≥ 0 or None (source off), got {value!r}")
-    v = float(value)
-    if not math.isfinite(v) or v < 0:
-        raise ValueError(f"{name} must be finite and ≥ 0 (or None to switch the source off), got {value!r}")
-    return v
+    return validate_radius(value, name)
 
 
 @dataclass(frozen=True)
@@ -48,8 +46,9 @@ class UncertaintySpec:
 
     Attributes
     ----------
-    family : "entropy" | "kl"
-        The set family of Eq. 8–9 (``"entropy"``) or the anchored KL ball (``"kl"``).
+    family : "entropy" | "kl" | a registered name
+        The set family of Eq. 8–9 (``"entropy"``), the anchored KL ball (``"kl"``), or any family registered in
+        :mod:`are_ref.sets`.
     rho_int : float | None
         Interaction radius ρ_int (Eq. 8) on the others' joint action distribution; ``None`` = no interaction
         perturbation.
@@ -79,6 +78,11 @@ class UncertaintySpec:
         object.__setattr__(self, "rho_env", _check_radius("rho_env", self.rho_env))
         if not isinstance(self.perturb_own, bool):
             raise ValueError(f"perturb_own must be a bool, got {self.perturb_own!r}")
+
+    @property
+    def set_family(self) -> SetFamily:
+        """The family object of :mod:`are_ref.sets` (its divergence, KL ball, closed forms)."""
+        return get_family(self.family)
 
     @property
     def interaction_on(self) -> bool:

@@ -32,7 +32,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from proofs_check.common import RandomCase, case_sizes, plt_module, random_case, save_counterexample, slug
-from proofs_check.operators import apply_operator
+from proofs_check.operators import AUDIT_FAMILIES, apply_operator
 from proofs_check.verdict import Verdict
 
 __all__ = [
@@ -330,7 +330,7 @@ def check_thm32(*, quick: bool = False, seed: int = 0, out_dir: str | Path | Non
     vi_iter = 80 if quick else 200
     out: list[Verdict] = []
     plot_data: dict[str, _Acc] = {}
-    for family in ("kl", "entropy"):
+    for family in AUDIT_FAMILIES:
         for structure in ("rectangular", "sequential", "pooled"):
             acc = _Acc()
             reading = f"{structure}/{family}"

@@ -34,7 +34,7 @@ from are_ref.game import Game
 from are_ref.spec import UncertaintySpec
 from are_ref.worst_case import in_set
 from proofs_check.common import plt_module, save_counterexample
-from proofs_check.operators import AgentProblem, robust_evaluation, safe_worst_case
+from proofs_check.operators import AUDIT_FAMILIES, AgentProblem, robust_evaluation, safe_worst_case
 from proofs_check.verdict import Verdict
 
 __all__ = [
@@ -233,7 +233,7 @@ def check_eq89(*, quick: bool = False, seed: int = 0, out_dir: str | Path | None
     n_rows = 200 if quick else 2000
     n_games = 4 if quick else 20
     out: list[Verdict] = []
-    for family in ("kl", "entropy"):
+    for family in AUDIT_FAMILIES:
         n = 3
         nu = rng.dirichlet(np.ones(n), size=n_rows)
         c = rng.uniform(-1, 1, size=(n_rows, n))

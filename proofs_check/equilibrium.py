@@ -34,7 +34,14 @@ from numpy.typing import NDArray
 from are_ref import games
 from are_ref.game import Game
 from are_ref.spec import UncertaintySpec
-from proofs_check.operators import AgentProblem, OperatorValue, apply_operator, fixed_point, rect_opt
+from proofs_check.operators import (
+    AUDIT_FAMILIES,
+    AgentProblem,
+    OperatorValue,
+    apply_operator,
+    fixed_point,
+    rect_opt,
+)
 from proofs_check.verdict import Verdict
 
 __all__ = [
@@ -306,7 +313,7 @@ def _check_local(*, quick: bool, seed: int, out_dir: str | Path | None) -> list[
             )
         )
     out: list[Verdict] = []
-    for family in ("kl", "entropy"):
+    for family in AUDIT_FAMILIES:
         spec = UncertaintySpec(family=family, rho_int=0.3, rho_env=None)
         results = [(name, *search_one_state(g, spec)) for name, g in suite]
         scales = [max(1.0, float(np.abs(g.rewards).max()) / (1.0 - g.gamma)) for _, g in suite]
@@ -357,7 +364,7 @@ def _check_tabular(
     """
     solve_are, robust_exploitability = api
     out: list[Verdict] = []
-    for family in ("kl", "entropy"):
+    for family in AUDIT_FAMILIES:
         for spec in _specs(family):
             rows: list[EquilibriumCase] = []
             suite = _suite(quick, seed)

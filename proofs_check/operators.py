@@ -3,8 +3,8 @@ r"""Robust Bellman operators of one agent, written out for the audit (independen
 The audit must be able to look inside each structure of ``docs/formulation.md`` (nature's chosen perturbation,
 the set a point lies in, a fixed nature strategy's value), so it carries its own short, vectorised
 implementation of the three structures, built only on the exact inner solvers :func:`are_ref.worst_case` and
-:func:`are_ref.solve_stage`. Where the project's ``are_ref.bellman`` exists, the tests check the two against
-each other.
+:func:`are_ref.solve_stage` (the agent's problem itself is :class:`are_ref.problem.AgentProblem`, the set
+families :mod:`are_ref.sets`). The tests check the two against the project's :mod:`are_ref.operators`.
 
 Agent i at state s plays x ∈ Δ(A_i) (k own actions); the others' nominal joint play is ν(· | s) on n joint
 actions b. With
@@ -45,19 +45,20 @@ Every function takes value functions as a batch ``V`` of shape ``(B, S)`` and re
 from __future__ import annotations
 
 import itertools
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
-from are_ref.entropy import kl_divergence, shannon_entropy
-from are_ref.game import Game, validate_policy
-from are_ref.spec import UncertaintySpec
+from are_ref.entropy import kl_divergence
+from are_ref.problem import AgentProblem
+from are_ref.sets import FAMILIES, get_family
 from are_ref.stage import solve_stage
 from are_ref.worst_case import worst_case
 
 __all__ = [
+    "AUDIT_FAMILIES",
     "AgentProblem",
     "OperatorValue",
     "NatureChoice",
@@ -69,7 +70,7 @@ __all__ = [
     "rect_opt",
     "seq_eval",
     "pooled_phi",
-    "entropy_radius0",
+    "radius0_worst",
     "pooled_eval",
     "grid_opt",
     "apply_operator",
@@ -86,56 +87,12 @@ __all__ = [
 
 Array = NDArray[np.float64]
 
+#: The families the audit reads, in the order its readings have always listed them (kl, then entropy).
+AUDIT_FAMILIES: tuple[str, ...] = tuple(sorted(FAMILIES, reverse=True))
+
 #: golden-section iterations on log λ (the bracket shrinks by 0.618 per iteration: 1e-10 of its width)
 GOLDEN_ITERS = 48
 _GOLD = (np.sqrt(5.0) - 1.0) / 2.0
-
-
-@dataclass(frozen=True)
-class AgentProblem:
-    """Agent i's robust problem at every state, the others' nominal play fixed.
-
-    Attributes:
-        rewards: R_i(s, a_i, b), shape (S, k, n).
-        transitions: P(s' | s, a_i, b), shape (S, k, n, S).
-        gamma: the discount.
-        nu: the others' nominal joint play ν(b | s), shape (S, n).
-        spec: the uncertainty specification (family and radii; its structure is ignored, each function
-            names its own).
-    """
-
-    rewards: Array
-    transitions: Array
-    gamma: float
-    nu: Array
-    spec: UncertaintySpec
-
-    @classmethod
-    def from_game(
-        cls, game: Game, policy: Sequence[Array], agent: int, spec: UncertaintySpec
-    ) -> AgentProblem:
-        """Agent ``agent``'s problem in ``game`` with the others playing ``policy`` (a joint policy)."""
-        pol = validate_policy(game, policy)
-        view = game.agent_view(agent)
-        return cls(
-            rewards=np.asarray(view.rewards),
-            transitions=np.asarray(view.transitions),
-            gamma=game.gamma,
-            nu=view.joint_other(pol),
-            spec=spec,
-        )
-
-    @property
-    def n_states(self) -> int:
-        return int(self.rewards.shape[0])
-
-    @property
-    def k(self) -> int:
-        return int(self.rewards.shape[1])
-
-    @property
-    def n(self) -> int:
-        return int(self.rewards.shape[2])
 
 
 @dataclass(frozen=True)
@@ -220,13 +177,7 @@ def safe_worst_case(costs: Array, nominal: Array, radius: Array | float, family:
         return SafeWorstCase(res.value, res.p, res.gap, 0)
     c = np.broadcast_to(np.asarray(costs, dtype=np.float64), res.p.shape)[bad]
     nu = np.broadcast_to(np.asarray(nominal, dtype=np.float64), res.p.shape)[bad]
-    r = r_all[bad]
-    n = nu.shape[-1]
-    if family == "kl":
-        m = nu
-    else:
-        m = np.full_like(nu, 1.0 / n)
-        r = r + kl_divergence(nu, m)
+    m, r = get_family(family).kl_ball(nu, r_all[bad])
     supp = m > 0
     big = np.finfo(np.float64).max
     cmin = np.min(np.where(supp, c, big), axis=1, keepdims=True)
@@ -279,10 +230,9 @@ def q_nominal(prob: AgentProblem, V: Array) -> Array:
 
 
 def env_divergence(prob: AgentProblem, pbar: Array) -> Array:
-    """d_a(P̄_a) of the environment family, shape (B, S, k, n): KL(P̄ ‖ P) or [H(P) − H(P̄)]₊."""
-    if prob.spec.family == "kl":
-        return kl_divergence(pbar, prob.transitions[None])
-    return np.maximum(shannon_entropy(prob.transitions)[None] - shannon_entropy(pbar), 0.0)
+    """d_a(P̄_a) of the environment family, shape (B, S, k, n): KL(P̄ ‖ P) or [H(P) − H(P̄)]₊
+    (:meth:`~are_ref.sets.SetFamily.pooled_divergence`)."""
+    return prob.family.pooled_divergence(pbar, prob.transitions[None])
 
 
 def env_worst(
@@ -372,8 +322,12 @@ def pooled_phi(
 ) -> tuple[Array, Array]:
     """φ_a(λ) = min_p γ p·V + λ d_a(p) and its minimiser, per joint action.
 
-    V (B, S); λ ≥ 0 broadcastable to (B, S, k, n). ``radius0`` (entropy only): the precomputed values and rows
-    of the radius-0 entropy worst case (:func:`entropy_radius0`), which do not depend on λ.
+    V (B, S); λ ≥ 0 broadcastable to (B, S, k, n). The family's set at radius 0 is the KL ball
+    {p : KL(p ‖ m) ≤ r₀} around its base m (:meth:`~are_ref.sets.SetFamily.kl_ball`; kl: m = P_a, r₀ = 0;
+    entropy: m = u, r₀ = KL(P_a ‖ u)), and d_a(p) = [KL(p ‖ m) − r₀]₊. So φ is the Gibbs row g ∝ m e^{−γV/λ},
+    φ = min γV − λ log E_m e^{−γ(V − min V)/λ} − λ r₀, where KL(g ‖ m) ≥ r₀ (always for kl; H(g) ≤ H(P_a) for
+    entropy), else the radius-0 worst case; at λ = 0, m restricted to the argmin of V. ``radius0``: the
+    precomputed values and rows of the radius-0 worst case (:func:`radius0_worst`), which do not depend on λ.
 
     Returns φ (B, S, k, n) (without R) and P̄ (B, S, k, n, S).
     """
@@ -381,56 +335,50 @@ def pooled_phi(
     B, S = V.shape
     shape = (B, S, prob.k, prob.n)
     lam = np.broadcast_to(np.asarray(lam, dtype=np.float64), shape)
-    P = prob.transitions[None]  # (1, S, k, n, S')
+    m_base, r0 = prob.family.kl_ball(prob.transitions, 0.0)  # (S, k, n, S'), (S, k, n)
+    m = m_base[None]
     gv = prob.gamma * V  # (B, S')
     gvv = np.broadcast_to(gv[:, None, None, None, :], (*shape, S))
     pos = lam > 0
     safe = np.where(pos, lam, 1.0)[..., None]
-    if prob.spec.family == "kl":
-        supp = np.broadcast_to(P > 0, (*shape, S))
-        vmin = np.min(np.where(supp, gvv, np.inf), axis=-1)  # min over the support of each row
-        z = np.where(supp, gvv - vmin[..., None], 0.0)  # ≥ 0 on the support
-        with np.errstate(under="ignore"):
-            b = -z / safe
-            e = np.where(supp, np.exp(b), 0.0)
-        m = np.sum(np.where(supp, P * np.expm1(b), 0.0), axis=-1)  # E_P e^{b} − 1 ∈ (−1, 0]
-        lse = np.log1p(m)
-        phi = vmin - np.where(pos, lam, 0.0) * lse
-        pb = P * e
-        pb = pb / pb.sum(axis=-1, keepdims=True)
-        arg = supp & (z <= 0.0)  # λ = 0: P restricted to the argmin of V on its support
-        p0 = np.where(arg, P, 0.0)
-        p0 = p0 / p0.sum(axis=-1, keepdims=True)
-        return np.where(pos, phi, vmin), np.where(pos[..., None], pb, p0)
-    # entropy: Gibbs row g ∝ e^{−γV/λ}, valid where H(g) ≤ H(P_a); else the radius-0 entropy worst case
-    vmin = gv.min(axis=1)[:, None, None, None]
-    z = gvv - vmin[..., None]
+    supp = np.broadcast_to(m > 0, (*shape, S))
+    vmin = np.min(np.where(supp, gvv, np.inf), axis=-1)  # min over the support of each base
+    z = np.where(supp, gvv - vmin[..., None], 0.0)  # ≥ 0 on the support
     with np.errstate(under="ignore"):
-        e = np.exp(-z / safe)
-    g = e / e.sum(axis=-1, keepdims=True)
-    h_g = shannon_entropy(g)
-    h_p = np.broadcast_to(shannon_entropy(prob.transitions)[None], shape)
-    lse = np.log(np.sum(e, axis=-1))  # log Σ e^{−z/λ}
-    phi_g = vmin - lam * lse + lam * h_p
-    v0, p0 = entropy_radius0(prob, V) if radius0 is None else radius0
-    use_g = pos & (h_g <= h_p)
-    phi = np.where(use_g, phi_g, v0)
-    pbar = np.where(use_g[..., None], g, p0)
-    # λ = 0: the minimum of γV over the whole simplex (the entropy set may leave the support)
-    argmin = z <= 0.0
-    p_min = argmin / argmin.sum(axis=-1, keepdims=True)
-    phi = np.where(pos, phi, np.broadcast_to(vmin, shape))
-    pbar = np.where(pos[..., None], pbar, p_min)
-    return phi, pbar
+        b = -z / safe
+        e = np.where(supp, np.exp(b), 0.0)
+    lse = np.log1p(np.sum(np.where(supp, m * np.expm1(b), 0.0), axis=-1))  # log E_m e^{b}, E_m e^b − 1 ∈ (−1, 0]
+    g = m * e
+    g = g / g.sum(axis=-1, keepdims=True)
+    kl_g = np.sum(np.where(supp, g * b, 0.0), axis=-1) - lse  # KL(g ‖ m) = E_g[b] − log E_m e^b
+    phi_g = vmin - lam * lse - lam * r0[None]
+    use_g = pos & ((r0[None] <= 0.0) | (kl_g >= r0[None]))
+    if np.all(use_g | ~pos):
+        phi, pbar = phi_g, g
+    else:
+        v0, p0 = radius0_worst(prob, V) if radius0 is None else radius0
+        phi = np.where(use_g, phi_g, v0)
+        pbar = np.where(use_g[..., None], g, p0)
+    # λ = 0: the minimum of γV over the base's support (the entropy set may leave the support of P_a)
+    arg = supp & (z <= 0.0)
+    p_min = np.where(arg, m, 0.0)
+    p_min = p_min / p_min.sum(axis=-1, keepdims=True)
+    return np.where(pos, phi, vmin), np.where(pos[..., None], pbar, p_min)
 
 
-def entropy_radius0(prob: AgentProblem, V: Array) -> tuple[Array, Array]:
-    """min_{H(p) ≥ H(P_a)} γ p·V per joint action: values (B, S, k, n) and rows (B, S, k, n, S)."""
+def radius0_worst(prob: AgentProblem, V: Array) -> tuple[Array, Array]:
+    """min_{p ∈ U(P_a, 0)} γ p·V per joint action: values (B, S, k, n) and rows (B, S, k, n, S)."""
     V = _batch(V)
     B, S = V.shape
     costs = np.broadcast_to((prob.gamma * V)[:, None, None, None, :], (B, S, prob.k, prob.n, S))
-    res = safe_worst_case(costs, prob.transitions[None], 0.0, "entropy")
+    res = safe_worst_case(costs, prob.transitions[None], 0.0, prob.spec.family)
     return res.value, res.p
+
+
+def _radius0_if_capped(prob: AgentProblem, V: Array) -> tuple[Array, Array] | None:
+    """:func:`radius0_worst` where some row's radius-0 ball has r₀ > 0 (the Gibbs row can then be capped), else
+    None (kl: the Gibbs row always pays into the budget)."""
+    return radius0_worst(prob, V) if bool(np.any(prob.family.kl_ball(prob.transitions, 0.0)[1] > 0)) else None
 
 
 def _golden_max(
@@ -483,7 +431,7 @@ def budget_dual(
     scale = np.where(spread > 0, spread, 1.0)[:, None] * np.ones((1, S))
     ratio = np.ones((B, S, prob.k, prob.n)) if w_ratio is None else w_ratio
 
-    radius0 = entropy_radius0(prob, V) if prob.spec.family == "entropy" else None
+    radius0 = _radius0_if_capped(prob, V)
 
     def dual_at(lam: Array) -> tuple[Array, Array, Array]:
         phi, pbar = pooled_phi(prob, V, lam[:, :, None, None] * ratio, radius0)
@@ -523,7 +471,7 @@ def feasible_env_choice(
     B, S = V.shape
     rho = float(prob.spec.rho_env)  # type: ignore[arg-type]
     rat = np.ones((B, S, prob.k, prob.n)) if ratio is None else ratio
-    radius0 = entropy_radius0(prob, V) if prob.spec.family == "entropy" else None
+    radius0 = _radius0_if_capped(prob, V)
     spread = prob.gamma * (V.max(axis=1) - V.min(axis=1))
     scale = np.where(spread > 0, spread, 1.0)[:, None] * np.ones((1, S))
 

@@ -35,6 +35,7 @@ from numpy.typing import NDArray
 from are_ref.worst_case import set_divergence
 from proofs_check.common import RandomCase, case_sizes, plt_module, random_case, save_counterexample, slug
 from proofs_check.operators import (
+    AUDIT_FAMILIES,
     AgentProblem,
     NatureChoice,
     OperatorValue,
@@ -402,7 +403,7 @@ def check_lemma33(*, quick: bool = False, seed: int = 0, out_dir: str | Path | N
     n_cases = 4 if quick else 24
     n_points = 6 if quick else 24
     out: list[Verdict] = []
-    for family in ("kl", "entropy"):
+    for family in AUDIT_FAMILIES:
         acc: dict[str, _Membership] = {}
         for case in _cases(rng, family, n_cases):
             _membership_case(case, rng, n_points, acc)
@@ -452,7 +453,7 @@ def check_thm34(*, quick: bool = False, seed: int = 0, out_dir: str | Path | Non
     n_cases = 4 if quick else 24
     out: list[Verdict] = []
     hist: dict[str, tuple[list[float], list[float]]] = {}
-    for family in ("kl", "entropy"):
+    for family in AUDIT_FAMILIES:
         rows: list[tuple[RandomCase, HierarchyValues]] = []
         for case in _cases(rng, family, n_cases):
             rows.append((case, hierarchy_values(case)))

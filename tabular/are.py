@@ -1,10 +1,8 @@
-r"""Solving for an Aleatoric Robust Equilibrium on a finite game (Def. 3.5, Thm 3.6; formulation.md).
+r"""Solving for an Aleatoric Robust Equilibrium on a finite game (Def. 3.5, Thm 3.6; ``docs/formulation.md``).
 
-π is an ARE when every π_i is a robust best response to π_{−i} at every state (Eq. 13). Every result
-carries the
+π is an ARE when every π_i is a robust best response to π_{−i} at every state (Eq. 13). Every result carries the
 certificate of :func:`tabular.exploitability.robust_exploitability`, computed from scratch by robust best
-responses and robust evaluations, independently of the method; ``converged`` is True only when that
-certificate
+responses and robust evaluations, independently of the method; ``converged`` is True only when that certificate
 is certified and its total is ≤ ``tol``.
 
 Methods
@@ -12,59 +10,51 @@ Methods
 ``"best_response"`` (N = 1). The ARE is an optimal policy of agent 0's robust MDP: robust policy iteration
 (:mod:`tabular.best_response`). Exact; converges for every structure that contracts.
 
-``"minimax"`` (two agents, zero-sum nominal rewards R_1 = −R_0). Shapley's (1953) value iteration for
-each agent
-against an unrestricted opponent, V_i(s) = max_x min_{y ∈ Δ} xᵀ Q̲_i(s) y, with Q̲_i agent i's
-environment-robust
+``"minimax"`` (two agents, zero-sum nominal rewards R_1 = −R_0). Shapley's (1953) value iteration for each agent
+against an unrestricted opponent, V_i(s) = max_x min_{y ∈ Δ} xᵀ Q̲_i(s) y, with Q̲_i agent i's environment-robust
 stage payoffs (the free opponent is the interaction set U(uniform, log |A_{−i}|) = Δ, so solve_stage does it).
 It returns each agent's robust max-min policy. *Exact* whenever the environment cannot act (ρ_env off, or one
 state), for every interaction family and radius (without ``perturb_own``). Proof: let (x*, y*) be the saddle
-point of Q*(s) = R_0 + γPV* at the Shapley value V*. Then x*ᵀQ* ≥ V*(s)·1, so x* guarantees V*(s)
-against every q,
-and every x earns at most V*(s) against y* ∈ U(y*), so no x earns more against the worst q ∈ U(y*): V* is the
+point of Q*(s) = R_0 + γPV* at the Shapley value V*. Then x*ᵀQ* ≥ V*(s)·1, so x* guarantees V*(s) against every
+q, and every x earns at most V*(s) against y* ∈ U(y*), so no x earns more against the worst q ∈ U(y*): V* is the
 fixed point of agent 0's robust optimality operator against y* and of its evaluation operator for x* (and
 symmetrically for agent 1), and the robust exploitability is 0. With the environment on it is *not* exact in
-general, because the robust game is not zero-sum: agent 0's nature minimises V_0 and agent 1's nature
-minimises
+general, because the robust game is not zero-sum: agent 0's nature minimises V_0 and agent 1's nature minimises
 V_1, so Q̲_1 ≠ −Q̲_0 and y* is minimax for the wrong game; the certificate then shows the gap.
 
 ``"homotopy"`` (N players, general sum). The logit (quantal-response) homotopy of McKelvey & Palfrey (1995),
 carried to robust Markov games: at temperature τ, π_i(· | s) ∝ exp(g_i(s, ·)/τ) with g_i agent i's robust
-action values at (π, V_i^π) (:func:`are_ref.bellman.action_values`), solved with V_i = T_π V_i as one
-system by
-Newton's method (finite-difference Jacobian, Broyden updates, backtracking), following τ down
-geometrically from
-a large value (π ≈ uniform) with a warm start. Below τ = 0.2 (relative to the scale of the values) each
-point of the path is
-*tightened to the exact stage solutions*: with the supports read off π, Newton's method on the exact
-equilibrium
-conditions (every support action has the same robust action value, x sums to 1, V_i = T_π V_i); when
-the result
-is a valid KKT point (x ≥ 0, no off-support action better) it is certified. No global guarantee:
-computing a general-sum equilibrium is PPAD-hard, and for robust games the first-order
+action values at (π, V_i^π) (:func:`are_ref.operators.action_values`), solved with V_i = T_π V_i as one system
+by Newton's method (finite-difference Jacobian, Broyden updates, backtracking), following τ down geometrically
+from a large value (π ≈ uniform) with a warm start. Below τ = 0.2 (relative to the scale of the values) each
+point of the path is *tightened to the exact stage solutions*: with the supports read off π, Newton's method on
+the exact equilibrium conditions (every support action has the same robust action value, x sums to 1,
+V_i = T_π V_i); when the result is a valid KKT point (x ≥ 0, no off-support action better) it is certified. No
+global guarantee: computing a general-sum equilibrium is PPAD-hard, and for robust games the first-order
 conditions are sufficient for best responses only where x ↦ T_x V is concave (rectangular). The equilibrium
-returned is the first certified KKT point on the supports read off the path, which need not be the
-path's limit
-(on the 2 × 2 coordination game it is the mixed equilibrium, while the logit limit is the
-payoff-dominant one);
+returned is the first certified KKT point on the supports read off the path, which need not be the path's limit
+(on the 2 × 2 coordination game it is the mixed equilibrium, while the logit limit is the payoff-dominant one);
 ``seed`` > 0 replaces the uniform prior of the logit response by a seeded random one (another path). It
-reproduces the unique equilibria of nondegenerate bimatrix games and an equilibrium of three-player
-games (tested
-against nashpy and gambit). Where nature's interaction constraint is slack on a face at the equilibrium (large
+reproduces the unique equilibria of nondegenerate bimatrix games and an equilibrium of three-player games
+(tested against nashpy and gambit). Where nature's interaction constraint is slack on a face at the equilibrium (large
 ρ_int: the robust action values have a kink there) the continuation can stall; the result then says
 converged=False. Dense Newton makes it practical for games with at most a few hundred unknowns
 Σ_i S (A_i − 1) + N S.
 
 ``perturb_own`` (nature perturbs the agent's own action as well, Alg. 1 line 9): for ``entropy`` with the
-rectangular or pooled structure every agent's best-response set contains the uniform policy whatever
-the others
-do (:mod:`are_ref.bellman`), so the uniform profile is an ARE (method ``"uniform"``); for ``kl`` best
-responses
+rectangular or pooled structure every agent's best-response set contains the uniform policy whatever the others
+do (:mod:`are_ref.operators`; the family's :attr:`~are_ref.sets.SetFamily.perturb_own_optimum` is
+``"uniform"``), so the uniform profile is an ARE (method ``"uniform"``); for ``kl`` (``"pure"``) best responses
 are pure and the best-response sets need not be convex (an ARE may not exist), so ``"best_response_dynamics"``
 iterates pure best responses round-robin and reports a cycle as non-convergence.
 
+``"tracing"`` (N ≥ 2, rectangular or pooled, perturb_own off; :mod:`tabular.tracing`): the smoothed tracing
+homotopy, both the agents (logit) and nature (entropy-smoothed answer on its set) smoothed at τ, followed down by
+pseudo-arclength continuation; points below τ = 0.3 are tightened to the exact saddle-point conditions on the
+supports and nature's faces read off the path, and certified.
+
 ``"auto"``: N = 1 → best_response; perturb_own as above; two-agent zero-sum → minimax, and when its
-certificate exceeds ``tol`` (environment on) → homotopy; otherwise → homotopy.
+certificate exceeds ``tol`` (environment on) → tracing; otherwise → tracing where it applies (else homotopy).
 """
 
 from __future__ import annotations
@@ -77,12 +67,13 @@ import numpy as np
 from numpy.typing import NDArray
 from tqdm import tqdm
 
-from are_ref.bellman import BellmanResult, action_values, evaluation_operator
 from are_ref.game import Game
+from are_ref.operators import BellmanResult, action_values, evaluation_operator
 from are_ref.spec import UncertaintySpec
 from tabular.best_response import best_response_arrays
 from tabular.evaluate import evaluate_arrays
 from tabular.exploitability import ExploitabilityResult, robust_exploitability
+from tabular.tracing import solve_tracing, tracing_applies
 
 __all__ = ["AREResult", "METHODS", "solve_are", "is_zero_sum"]
 
@@ -90,7 +81,7 @@ Array = NDArray[np.float64]
 Mask = NDArray[np.bool_]
 
 METHODS: tuple[str, ...] = (
-    "auto", "minimax", "homotopy", "best_response", "best_response_dynamics", "uniform")
+    "auto", "minimax", "homotopy", "tracing", "best_response", "best_response_dynamics", "uniform")
 
 
 @dataclass(frozen=True)
@@ -166,10 +157,9 @@ def _result(game: Game, spec: UncertaintySpec, policy: list[Array], tol: float, 
 def _best_response_method(game: Game, spec: UncertaintySpec, tol: float, max_iter: int) -> AREResult:
     view = game.agent_view(0)
     nu = np.ones((game.n_states, 1))
-    x, _, _, _, _, _, its = best_response_arrays(np.asarray(view.rewards), np.asarray(view.transitions),
-                                                 game.gamma, nu, spec, eps=min(1e-8, 0.01 * tol),
-                                                 max_iter=max_iter)
-    return _result(game, spec, [x], tol, its, "best_response",
+    br = best_response_arrays(np.asarray(view.rewards), np.asarray(view.transitions), game.gamma, nu, spec,
+                              eps=min(1e-8, 0.01 * tol), max_iter=max_iter)
+    return _result(game, spec, [br.policy], tol, br.iterations, "best_response",
                    "One agent: the optimal policy of its robust MDP by robust policy iteration.")
 
 
@@ -182,11 +172,10 @@ def _minimax(game: Game, spec: UncertaintySpec, tol: float, max_iter: int, progr
         free = UncertaintySpec(spec.family, rho_int=math.log(n) if n > 1 else None, rho_env=spec.rho_env,
                                structure=spec.structure, perturb_own=False)
         nu = np.full((game.n_states, n), 1.0 / n)
-        x, _, _, _, _, _, k = best_response_arrays(np.asarray(view.rewards), np.asarray(view.transitions),
-                                                   game.gamma, nu, free, eps=min(1e-8, 0.01 * tol),
-                                                   max_iter=max_iter)
-        policy.append(x)
-        its += k
+        br = best_response_arrays(np.asarray(view.rewards), np.asarray(view.transitions), game.gamma, nu, free,
+                                  eps=min(1e-8, 0.01 * tol), max_iter=max_iter)
+        policy.append(br.policy)
+        its += br.iterations
     exact = (not spec.environment_on or game.n_states == 1) and not spec.perturb_own
     how = ("exact here (the environment cannot act: the max-min pair is an ARE for any interaction set)"
            if exact else "not exact in general with the environment on (the robust game is not zero-sum); "
@@ -212,9 +201,8 @@ def _br_dynamics(game: Game, spec: UncertaintySpec, tol: float, max_iter: int, p
         for i in range(game.n_agents):
             view = game.agent_view(i)
             nu = view.joint_other(policy)
-            x, _, _, _, _, _, _ = best_response_arrays(np.asarray(view.rewards), np.asarray(view.transitions),
-                                                       game.gamma, nu, spec, eps=min(1e-8, 0.01 * tol),
-                                                       max_iter=10_000)
+            x = best_response_arrays(np.asarray(view.rewards), np.asarray(view.transitions), game.gamma, nu, spec,
+                                     eps=min(1e-8, 0.01 * tol), max_iter=10_000).policy
             if not np.array_equal(x, policy[i]):
                 changed = True
             policy[i] = x
@@ -266,8 +254,8 @@ class _System:
         V = np.empty((self.N, self.S))
         for i in range(self.N):
             nu = self.views[i].joint_other(policy)
-            _, V[i], _, _, _, _ = evaluate_arrays(self.R[i], self.P[i], self.gamma, nu, policy[i], self.spec,
-                                                  tol=tol * self.scale, max_iter=2000)
+            V[i] = evaluate_arrays(self.R[i], self.P[i], self.gamma, nu, policy[i], self.spec,
+                                   tol=tol * self.scale, max_iter=2000).values
         return V
 
 
@@ -522,6 +510,12 @@ def _tighten(
     return pols, True, its
 
 
+def _tracing(game: Game, spec: UncertaintySpec, tol: float, seed: int) -> AREResult:
+    """The smoothed tracing homotopy of :mod:`tabular.tracing`, certified here as every method is."""
+    tr = solve_tracing(game, spec, tol=tol, seed=seed)
+    return _result(game, spec, tr.policy, tol, tr.iterations, "tracing", tr.message, tr.certificate)
+
+
 # ----------------------------------------------------------------------------------------------------
 # The entry point
 
@@ -541,16 +535,13 @@ def solve_are(
         game: the game.
         spec: the uncertainty specification (every family, structure and source switch).
         method: one of :data:`METHODS` (see the module docstring for what each guarantees).
-        tol: the robust exploitability (sum over agents of the sup-norm gaps) below which the result
-        counts as an
-            ARE.
+        tol: the robust exploitability (sum over agents of the sup-norm gaps) below which the result counts as
+            an ARE.
         max_iter: the method's iteration budget (homotopy: Newton iterations over all levels; minimax and best
             response: operator applications per agent; best-response dynamics: rounds).
         progress: show a tqdm progress bar.
-        seed: the homotopy's prior: 0 for the uniform prior (the principal branch of the logit
-        correspondence),
-            k > 0 for a Dirichlet(1) prior drawn from ``numpy.random.default_rng(k)``; a different
-            prior follows
+        seed: the homotopy's prior: 0 for the uniform prior (the principal branch of the logit correspondence),
+            k > 0 for a Dirichlet(1) prior drawn from ``numpy.random.default_rng(k)``; a different prior follows
             a different path and may select a different equilibrium. Results are deterministic given the seed.
 
     Returns:
@@ -575,21 +566,30 @@ def solve_are(
         if game.n_agents == 1 and not own_special:
             method = "best_response"
         elif own_special:
-            method = "uniform" if spec.family == "entropy" else "best_response_dynamics"
+            # where the family puts the perturb_own optimum: the uniform x is a best response to any play
+            # (entropy), or best responses are pure (kl)
+            uniform = spec.set_family.perturb_own_optimum == "uniform"
+            method = "uniform" if uniform else "best_response_dynamics"
         elif is_zero_sum(game):
             res = _minimax(game, spec, tol, max_iter, progress)
             if res.converged:
                 return res
-            hom = _homotopy(game, spec, tol, max_iter, progress, seed)
+            hom = (_tracing(game, spec, tol, seed) if tracing_applies(game, spec)
+                   else _homotopy(game, spec, tol, max_iter, progress, seed))
             if hom.converged or hom.exploitability.total <= res.exploitability.total:
                 return AREResult(policy=hom.policy, values=hom.values, exploitability=hom.exploitability,
-                                 iterations=res.iterations + hom.iterations, method="homotopy",
+                                 iterations=res.iterations + hom.iterations, method=hom.method,
                                  converged=hom.converged,
                                  message=f"minimax was not an ARE here "
                                          f"(exploitability {res.exploitability.total:.3g}); {hom.message}")
             return res
         else:
-            method = "homotopy"
+            method = "tracing" if tracing_applies(game, spec) else "homotopy"
+    if method == "tracing":
+        if not tracing_applies(game, spec):
+            raise ValueError("method 'tracing' needs N >= 2, perturb_own off and a rectangular or pooled stage "
+                             f"(got N = {game.n_agents}, {spec.label()})")
+        return _tracing(game, spec, tol, seed)
     if method == "best_response":
         if game.n_agents != 1:
             raise ValueError(f"method 'best_response' needs a one-agent game, got N = {game.n_agents}")

@@ -1,12 +1,9 @@
-r"""Robust best response: agent i's robust MDP against the others' nominal policies (formulation.md;
-the paper's
-Eq. 6, and Eq. 13 at fixed π_{−i}).
+r"""Robust best response: agent i's robust MDP against the others' nominal policies (``docs/formulation.md``; the
+paper's Eq. 6, and Eq. 13 at fixed π_{−i}).
 
-V_i^BR is the fixed point of the optimality operator T of :func:`are_ref.bellman.optimality_operator`.
-For every
+V_i^BR is the fixed point of the optimality operator T of :func:`are_ref.operators.optimise`. For every
 structure but ``sequential`` (both sources on) T is a monotone γ-contraction. The iteration is value iteration
-accelerated by policy evaluation (robust policy iteration; Puterman 1994 §6.4–6.5, Iyengar 2005):
-V_{k+1} is the
+accelerated by policy evaluation (robust policy iteration; Puterman 1994 §6.4–6.5, Iyengar 2005): V_{k+1} is the
 robust value of the policy greedy for V_k, and each step applies T once, which gives the residual
 r_k = ‖T V_k − V_k‖∞. The stopping rule is the value-iteration one (Puterman Thm 6.3.1; QuantEcon's
 ``value_iteration``), with the operator's certified bracket width δ_k added:
@@ -17,15 +14,13 @@ r_k = ‖T V_k − V_k‖∞. The stopping rule is the value-iteration one (Pute
 
 and with δ = 0 it reads r_k < ε(1 − γ)/(2γ). The operator's inner tolerance follows r_k down (it is never
 loosened), and when the residual stops falling at the tightest inner tolerance the iteration stops with
-``converged`` False: ε is then below what the operator can certify. The returned values are T V_k; the
-returned policy is greedy for
-them, which makes it ε-optimal (‖V^σ − V*‖ ≤ ε). γ = 0 is legal (one sweep).
+``converged`` False: ε is then below what the operator can certify. The returned values are T V_k; the returned
+policy is greedy for them, which makes it ε-optimal (‖V^σ − V*‖ ≤ ε). γ = 0 is legal (one sweep).
 
 ``sequential`` with both sources on: the operator need not contract and its max over x is a search (see
-:mod:`are_ref.bellman`), so the iteration is plain value iteration, ``converged`` means r_k < ε(1 −
-γ)/(2γ) only,
-``certified`` is False and ``error_bound`` is inf; the budget ends a non-convergent run with the full residual
-history.
+:mod:`are_ref.operators.sequential`), so the iteration is plain value iteration, ``converged`` means
+r_k < ε(1 − γ)/(2γ) only, ``certified`` is False and ``error_bound`` is inf; the budget ends a non-convergent
+run with the full residual history.
 """
 
 from __future__ import annotations
@@ -36,12 +31,13 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from are_ref.bellman import BellmanResult, _validate, is_contraction, optimality_operator
 from are_ref.game import Game, validate_policy
+from are_ref.operators import BellmanResult, is_contraction, optimise
+from are_ref.problem import AgentProblem, validate_operator_inputs
 from are_ref.spec import UncertaintySpec
-from tabular.evaluate import _check_common, check_agent, evaluate_arrays
+from tabular.evaluate import check_agent, check_common, evaluate_arrays
 
-__all__ = ["BestResponseResult", "robust_best_response", "best_response_arrays"]
+__all__ = ["BestResponseArrays", "BestResponseResult", "best_response_arrays", "robust_best_response"]
 
 Array = NDArray[np.float64]
 
@@ -81,6 +77,29 @@ class BestResponseResult:
     spec: UncertaintySpec
 
 
+@dataclass(frozen=True)
+class BestResponseArrays:
+    """The end of :func:`best_response_arrays`'s loop (the fields of :class:`BestResponseResult` it computes).
+
+    Attributes
+    ----------
+    policy : (S, A_i) float64        greedy for ``values``.
+    values : (S,) float64            T V at the last iteration.
+    residuals : tuple[float, ...]    r_k, one per iteration.
+    converged, certified : bool      as in :class:`BestResponseResult`.
+    error_bound : float              (γ r + δ)/(1 − γ) (inf where no bound holds).
+    iterations : int                 optimality-operator applications.
+    """
+
+    policy: Array
+    values: Array
+    residuals: tuple[float, ...]
+    converged: bool
+    certified: bool
+    error_bound: float
+    iterations: int
+
+
 def _scale(R: Array, gamma: float) -> float:
     return 1.0 + float(np.ptp(R)) / (1.0 - gamma)
 
@@ -95,12 +114,13 @@ def best_response_arrays(
     eps: float,
     max_iter: int,
     V0: Array | None = None,
-) -> tuple[Array, Array, list[float], bool, bool, float, int]:
-    """The best-response loop on agent-view arrays. Returns policy, values, residuals, converged, certified,
-    error bound and iterations (see the module docstring)."""
+) -> BestResponseArrays:
+    """The best-response loop on agent-view arrays R (S, k, n), P (S, k, n, S), ν (S, n) (see the module
+    docstring); the problem is prepared once and every sweep reuses it."""
     S = R.shape[0]
     V = np.zeros(S) if V0 is None else np.array(V0, dtype=np.float64)
-    R, P, gamma, nu, V, _ = _validate(R, P, gamma, nu, V)  # once; the sweeps skip it
+    R, P, gamma, nu, V, _ = validate_operator_inputs(R, P, gamma, nu, V)  # once; the sweeps skip it
+    problem = AgentProblem(R, P, gamma, nu, spec)
     contract = is_contraction(spec)
     scale = _scale(R, gamma)
     threshold = eps * (1.0 - gamma) / 2.0
@@ -115,7 +135,7 @@ def best_response_arrays(
     stalls = 0
     for k in range(1, max_iter + 1):
         its = k
-        res = optimality_operator(R, P, gamma, nu, V, spec, tol=stage_tol, warm=res, check=False)
+        res = optimise(problem, V, tol=stage_tol, warm=res)
         r = float(np.max(np.abs(res.values - V)))
         delta = float(np.max(res.gap))
         residuals.append(r)
@@ -125,10 +145,9 @@ def best_response_arrays(
             if gamma * r + delta < threshold:
                 converged = certified = True
                 break
-            # policy iteration converges superlinearly; when the residual stops falling it sits on the
-            # floor set
-            # by the operator's certified bracket: tighten the inner tolerance, and at its floor stop
-            # and say so
+            # policy iteration converges superlinearly; when the residual stops falling it sits on the floor
+            # set by the operator's certified bracket: tighten the inner tolerance, and at its floor stop and
+            # say so
             if r < 0.5 * (1.0 + gamma) * best_r:
                 stage_tol = float(np.clip(1e-3 * r / scale, 1e-12, stage_tol))
             elif stage_tol > 1e-12:
@@ -143,13 +162,14 @@ def best_response_arrays(
         best_r = min(best_r, r)
         if contract:
             # evaluate the greedy policy (nature's policy iteration) to a fraction of the current residual
-            _, V, _, _, _, _ = evaluate_arrays(R, P, gamma, nu, res.x, spec, tol=max(0.01 * r, 1e-14),
-                                               max_iter=50, V0=res.values)
+            V = evaluate_arrays(R, P, gamma, nu, res.x, spec, tol=max(0.01 * r, 1e-14), max_iter=50,
+                                V0=res.values, problem=problem).values
         else:
             V = res.values
     assert res is not None
-    final = optimality_operator(R, P, gamma, nu, out, spec, tol=1e-12, warm=res, check=False)
-    return final.x, out, residuals, converged, certified, bound if contract else np.inf, its
+    final = optimise(problem, out, tol=1e-12, warm=res)
+    return BestResponseArrays(policy=final.x, values=out, residuals=tuple(residuals), converged=converged,
+                              certified=certified, error_bound=bound if contract else np.inf, iterations=its)
 
 
 def robust_best_response(
@@ -161,8 +181,7 @@ def robust_best_response(
     eps: float = 1e-8,
     max_iter: int = 10_000,
 ) -> BestResponseResult:
-    """Agent ``agent``'s robust best response to the others' policies in ``policy`` (its own entry is
-    ignored).
+    """Agent ``agent``'s robust best response to the others' policies in ``policy`` (its own entry is ignored).
 
     Stops when γ r + δ < ε(1 − γ)/2 (r = ‖TV − V‖∞, δ the operator's certified bracket width), so that the
     returned values are within ε/2 of the fixed point and the returned greedy policy is ε-optimal; see the
@@ -176,24 +195,23 @@ def robust_best_response(
         eps: ε > 0.
         max_iter: optimality-operator applications at most.
     """
-    _check_common(game, spec, max_iter)
+    check_common(game, spec, max_iter)
     pol = validate_policy(game, policy)
     i = check_agent(game, agent)
     if not (np.isfinite(eps) and eps > 0):
         raise ValueError(f"eps: must be positive, got {eps!r}")
     view = game.agent_view(i)
     nu = view.joint_other(pol)
-    x, values, residuals, converged, certified, bound, its = best_response_arrays(
-        np.asarray(view.rewards), np.asarray(view.transitions), game.gamma, nu, spec, eps=eps,
-        max_iter=max_iter)
+    br = best_response_arrays(np.asarray(view.rewards), np.asarray(view.transitions), game.gamma, nu, spec,
+                              eps=eps, max_iter=max_iter)
     return BestResponseResult(
-        policy=x,
-        values=values,
-        iterations=its,
-        residuals=tuple(residuals),
-        converged=converged,
-        certified=certified,
-        error_bound=bound,
+        policy=br.policy,
+        values=br.values,
+        iterations=br.iterations,
+        residuals=br.residuals,
+        converged=br.converged,
+        certified=br.certified,
+        error_bound=br.error_bound,
         agent=i,
         spec=spec,
     )

@@ -1,24 +1,20 @@
-r"""Robust policy evaluation: agent i's robust value V_i^π of a joint policy (formulation.md, "The solution
-concept"; the paper's Eq. 5 with π_i fixed).
+r"""Robust policy evaluation: agent i's robust value V_i^π of a joint policy (``docs/formulation.md``, "The
+solution concept"; the paper's Eq. 5 with π_i fixed).
 
-V_i^π is the fixed point of the evaluation operator T_π of :func:`are_ref.bellman.evaluation_operator`
-(x = π_i(· | s) held fixed, nature minimising over its sets). For every structure but ``sequential``
-(with both
-sources on) T_π is a monotone γ-contraction, and nature's problem against π is a minimising MDP with convex
-action sets, so the iteration is *nature's policy iteration* (Newton's method on V = T_π V): at V_k
-take nature's
-response (q, P̄), solve the linear system V_{k+1} = r_nat + γ P_nat V_{k+1} exactly, and repeat. Each sweep is
-checked by the a-posteriori bound
+V_i^π is the fixed point of the evaluation operator T_π of :func:`are_ref.operators.evaluate` (x = π_i(· | s)
+held fixed, nature minimising over its sets). For every structure but ``sequential`` (with both sources on) T_π
+is a monotone γ-contraction, and nature's problem against π is a minimising MDP with convex action sets, so the
+iteration is *nature's policy iteration* (Newton's method on V = T_π V): at V_k take nature's response (q, P̄),
+solve the linear system V_{k+1} = r_nat + γ P_nat V_{k+1} exactly, and repeat. Each sweep is checked by the
+a-posteriori bound
 
 .. math::  \|T_\pi V - V^\pi\|_\infty \le \frac{\gamma \|T_\pi V - V\|_\infty + \delta}{1 - \gamma},
 
-δ the operator's certified bracket width (rounding, the pooled multiplier search), and the iteration
-stops when
-it is ≤ ``tol``; the returned values are T_π V. When the residual stops falling (eight sweeps without
-falling below (1 + γ)/2 of its best) the tolerance is below what the operator can certify, and the iteration
-stops with ``converged`` False. For ``sequential`` the operator need not contract:
-plain fixed-point
-iteration, ``converged`` means ‖T_π V − V‖∞ ≤ tol (1 − γ) and ``error_bound`` is inf (no guarantee).
+δ the operator's certified bracket width (rounding, the pooled multiplier search), and the iteration stops when
+it is ≤ ``tol``; the returned values are T_π V. When the residual stops falling (eight sweeps without falling
+below (1 + γ)/2 of its best) the tolerance is below what the operator can certify, and the iteration stops with
+``converged`` False. For ``sequential`` the operator need not contract: plain fixed-point iteration,
+``converged`` means ‖T_π V − V‖∞ ≤ tol (1 − γ) and ``error_bound`` is inf (no guarantee).
 """
 
 from __future__ import annotations
@@ -29,11 +25,12 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from are_ref.bellman import BellmanResult, _validate, evaluation_operator, is_contraction
 from are_ref.game import Game, validate_policy
+from are_ref.operators import BellmanResult, evaluate, is_contraction
+from are_ref.problem import AgentProblem, validate_operator_inputs
 from are_ref.spec import UncertaintySpec
 
-__all__ = ["EvaluationResult", "robust_evaluate", "evaluate_arrays", "check_agent"]
+__all__ = ["EvaluationLoop", "EvaluationResult", "check_agent", "check_common", "evaluate_arrays", "robust_evaluate"]
 
 Array = NDArray[np.float64]
 
@@ -87,7 +84,7 @@ def check_agent(game: Game, agent: int) -> int:
     return int(agent)
 
 
-def _check_common(game: Game, spec: UncertaintySpec, max_iter: int) -> None:
+def check_common(game: Game, spec: UncertaintySpec, max_iter: int) -> None:
     if not isinstance(game, Game):
         raise ValueError(f"game: must be an are_ref.Game, got {type(game).__name__}")
     if not isinstance(spec, UncertaintySpec):
@@ -115,6 +112,34 @@ def _nature_values(R: Array, gamma: float, res: BellmanResult) -> Array:
     return V
 
 
+@dataclass(frozen=True)
+class EvaluationLoop:
+    """The end of :func:`evaluate_arrays`'s loop.
+
+    Attributes
+    ----------
+    operator : BellmanResult
+        The last operator application (nature's response at the returned values).
+    values : (S,) float64
+        T_π V at the last sweep.
+    residual : float
+        ‖T_π V − V‖∞ at the last sweep.
+    error_bound : float
+        (γ r + δ)/(1 − γ) (inf where the operator need not contract).
+    iterations : int
+        Operator applications.
+    converged : bool
+        The stopping rule was met.
+    """
+
+    operator: BellmanResult
+    values: Array
+    residual: float
+    error_bound: float
+    iterations: int
+    converged: bool
+
+
 def evaluate_arrays(
     R: Array,
     P: Array,
@@ -126,17 +151,21 @@ def evaluate_arrays(
     tol: float,
     max_iter: int,
     V0: Array | None = None,
-) -> tuple[BellmanResult, Array, float, float, int, bool]:
-    """The evaluation loop on agent-view arrays (see the module docstring).
-
-    Returns the last operator result, the values T_π V, the residual, the error bound, the iteration count and
-    whether the stopping rule was met.
-    """
+    problem: AgentProblem | None = None,
+) -> EvaluationLoop:
+    """The evaluation loop on agent-view arrays R (S, k, n), P (S, k, n, S), ν (S, n), x (S, k) (see the module
+    docstring). ``problem``: the same arrays already prepared (:class:`~are_ref.problem.AgentProblem`, validated
+    once by a caller that loops); R, P, γ and ν are then not read again."""
     S = R.shape[0]
     V = np.zeros(S) if V0 is None else np.array(V0, dtype=np.float64)
-    R, P, gamma, nu, V, x_checked = _validate(R, P, gamma, nu, V, x)  # once; the sweeps skip it
-    assert x_checked is not None
-    x = x_checked
+    if problem is None:
+        R, P, gamma, nu, V, x_checked = validate_operator_inputs(R, P, gamma, nu, V, x)  # once; the sweeps skip it
+        assert x_checked is not None
+        x = x_checked
+        problem = AgentProblem(R, P, gamma, nu, spec)
+    else:
+        x = np.asarray(x, dtype=np.float64)
+        R, gamma = problem.rewards, problem.gamma
     contract = is_contraction(spec)
     res: BellmanResult | None = None
     residual = np.inf
@@ -145,20 +174,20 @@ def evaluate_arrays(
     best_res = np.inf
     stalls = 0
     for it in range(1, max_iter + 1):
-        res = evaluation_operator(R, P, gamma, nu, V, x, spec, tol=min(1e-13, tol), warm=res, check=False)
+        res = evaluate(problem, V, x, tol=min(1e-13, tol), warm=res)
         residual = float(np.max(np.abs(res.values - V)))
         delta = float(np.max(res.gap))
         if contract:
             bound = (gamma * residual + delta) / (1.0 - gamma)
             if bound <= tol:
-                return res, res.values, residual, bound, it, True
+                return EvaluationLoop(res, res.values, residual, bound, it, True)
             # a contraction's residual falls at least by γ per sweep; when it stops falling it sits on the
             # rounding floor (tol is below what the operator can certify): stop and say so
             stalls = stalls + 1 if residual > 0.5 * (1.0 + gamma) * best_res else 0
             if stalls >= 8:
-                return res, res.values, residual, bound, it, False
+                return EvaluationLoop(res, res.values, residual, bound, it, False)
         elif residual <= tol * (1.0 - gamma):
-            return res, res.values, residual, np.inf, it, True
+            return EvaluationLoop(res, res.values, residual, np.inf, it, True)
         if newton:
             Vn = _nature_values(R, gamma, res)
             # safeguard: Newton must not make things worse than a plain sweep would
@@ -170,7 +199,7 @@ def evaluate_arrays(
             V = res.values
         best_res = min(best_res, residual)
     assert res is not None
-    return res, res.values, residual, bound if contract else np.inf, max_iter, False
+    return EvaluationLoop(res, res.values, residual, bound if contract else np.inf, max_iter, False)
 
 
 def robust_evaluate(
@@ -196,25 +225,25 @@ def robust_evaluate(
     Returns:
         :class:`EvaluationResult`; ``converged`` False (with the residual) when the budget runs out.
     """
-    _check_common(game, spec, max_iter)
+    check_common(game, spec, max_iter)
     pol = validate_policy(game, policy)
     i = check_agent(game, agent)
     if not (np.isfinite(tol) and tol > 0):
         raise ValueError(f"tol: must be positive, got {tol!r}")
     view = game.agent_view(i)
     nu = view.joint_other(pol)
-    res, values, residual, bound, its, ok = evaluate_arrays(
-        np.asarray(view.rewards), np.asarray(view.transitions), game.gamma, nu, pol[i], spec, tol=tol,
-        max_iter=max_iter)
+    loop = evaluate_arrays(np.asarray(view.rewards), np.asarray(view.transitions), game.gamma, nu, pol[i], spec,
+                           tol=tol, max_iter=max_iter)
+    res = loop.operator
     return EvaluationResult(
-        values=values,
+        values=loop.values,
         q=res.q,
         w=res.w,
         p_bar=res.p_bar,
-        residual=residual,
-        error_bound=bound,
-        iterations=its,
-        converged=ok,
+        residual=loop.residual,
+        error_bound=loop.error_bound,
+        iterations=loop.iterations,
+        converged=loop.converged,
         agent=i,
         spec=spec,
     )

@@ -18,8 +18,6 @@ from strategies import games, policies
 from are_ref import UncertaintySpec, solve_stage_cvxpy, worst_case, worst_case_cvxpy
 from are_ref import games as builtin
 from are_ref.bellman import (
-    _sequential_rows,
-    _simplex_grid,
     action_values,
     environment_worst_case,
     evaluation_operator,
@@ -31,6 +29,8 @@ from are_ref.bellman import (
 )
 from are_ref.entropy import shannon_entropy
 from are_ref.game import Game
+from are_ref.operators.sequential import sequential_rows as _sequential_rows
+from are_ref.operators.sequential import simplex_grid as _simplex_grid
 from are_ref.spec import Family, Structure
 from are_ref.worst_case import in_set
 
@@ -483,8 +483,8 @@ def test_bad_inputs_are_rejected_with_a_named_problem() -> None:
 def test_kl_to_uniform_matches_the_definition(seed: int, n: int, zeros: bool) -> None:
     """Property: the blocked KL(P ‖ u) of the entropy environment radii equals log n − H(P) (the definition,
     are_ref.entropy) on kernels with and without zero entries, and is 0 up to one rounding on uniform rows."""
-    from are_ref.bellman import _kl_to_uniform
     from are_ref.entropy import shannon_entropy
+    from are_ref.sets import kl_to_uniform as _kl_to_uniform
 
     rng = np.random.default_rng(seed)
     rows = rng.dirichlet(np.full(n, 0.7), size=3000)  # more rows than one block when n is large

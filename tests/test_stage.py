@@ -19,8 +19,11 @@ from scipy.optimize import brentq, linprog
 from strategies import stochastic_kernels
 
 from are_ref.entropy import shannon_entropy
-from are_ref.stage import STAGE_TOL, StageResult, _active_set_newton, _fast_stage, solve_stage, solve_stage_cvxpy
-from are_ref.worst_case import _base_and_radius, in_set, worst_case
+from are_ref.sets import kl_ball as _base_and_radius
+from are_ref.stage import STAGE_TOL, StageResult, solve_stage, solve_stage_cvxpy
+from are_ref.stage import fast_stage as _fast_stage
+from are_ref.stage_newton import active_set_newton as _active_set_newton
+from are_ref.worst_case import in_set, worst_case
 
 FAMILIES = ("entropy", "kl")
 PROPERTY = settings(derandomize=True, deadline=None, max_examples=40)

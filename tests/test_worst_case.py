@@ -19,13 +19,13 @@ from hypothesis import strategies as st
 from strategies import distributions, stochastic_kernels
 
 from are_ref.entropy import kl_divergence, shannon_entropy
+from are_ref.kl_ball import gibbs_tilt as _tilt
+from are_ref.kl_ball import newton_moments as _newton_moments
+from are_ref.kl_ball import solve_beta as _solve_beta
 from are_ref.worst_case import (
     DIVERGENCE_RTOL,
     SET_ATOL,
     WorstCaseResult,
-    _newton_moments,
-    _solve_beta,
-    _tilt,
     in_set,
     set_divergence,
     worst_case,
@@ -293,13 +293,36 @@ def test_monotone_in_radius(family: str, batch: tuple[np.ndarray, np.ndarray, np
 def test_affine_invariance(
     family: str, batch: tuple[np.ndarray, np.ndarray, np.ndarray], a: float, b: float
 ) -> None:
-    """Property: value(a·c + b) = a·value(c) + b for a > 0, and the minimiser is unchanged."""
+    """Property: value(a·c + b) = a·value(c) + b for a > 0, and the minimiser is unchanged up to the digits that
+    forming a·c + b in float64 loses (:func:`affine_rounding_atol`)."""
     c, nu, r = batch
     base = worst_case(c, nu, r, family)
     moved = worst_case(a * c + b, nu, r, family)
     scale = a * cost_scale(c) + 1e-15 * (abs(b) + a * np.abs(c).max())
     assert np.all(np.abs(moved.value - (a * base.value + b)) <= 1e-9 * np.maximum(scale, 1.0 if b else scale))
-    np.testing.assert_allclose(moved.p, base.p, rtol=0, atol=1e-6)
+    excess = np.abs(moved.p - base.p) - (1e-6 + affine_rounding_atol(c, base, a, b))
+    assert np.all(excess <= 0), f"p moved {excess.max():.3g} beyond 1e-6 + the rounding bound"
+
+
+def affine_rounding_atol(c: np.ndarray, base: WorstCaseResult, a: float, b: float) -> np.ndarray:
+    """Per-entry bound on how far the minimiser moves because a·c + b is rounded (first order in the rounding).
+
+    Forming a·cⱼ + b and subtracting its minimum in float64 perturbs each cost by at most
+    2u(|b| + a‖c‖∞) (u = 2⁻⁵³), i.e. by ε = 2u(|b| + a‖c‖∞)/a in the units of c. The minimiser is the tilt
+    pⱼ ∝ mⱼ e^{−βcⱼ} (β = 1/λ) at the fixed radius KL(p ‖ m) = r, so a perturbation δ moves it by
+    d log pⱼ = −β(δⱼ − E_p δ) − (cⱼ − E_p c) dβ with dβ = −β Cov_p(c, δ) / Var_p(c) (from d KL = 0, using
+    ∂KL/∂β = β Var_p(c) and ∂KL/∂δ = β² Cov_p(c, ·)); with |Cov_p(c, δ)| ≤ sd_p(c)‖δ‖∞ this gives
+    |dpⱼ| ≤ pⱼ β ε (2 + |cⱼ − E_p c| / sd_p(c)). Rows at radius 0 (λ = ∞: p = m whatever c) and at the corner
+    (λ = 0: uniform on the argmin set) do not move.
+    """
+    eps = np.finfo(np.float64).eps * (abs(b) + a * np.abs(c).max(axis=-1, keepdims=True)) / a
+    p = base.p
+    lam = np.asarray(base.multiplier)[..., None]
+    beta = np.where((lam > 0) & np.isfinite(lam), 1.0 / np.where(lam > 0, lam, 1.0), 0.0)
+    mean = np.sum(p * c, axis=-1, keepdims=True)
+    sd = np.sqrt(np.maximum(np.sum(p * (c - mean) ** 2, axis=-1, keepdims=True), 0.0))
+    ratio = np.abs(c - mean) / np.where(sd > 0, sd, np.inf)
+    return p * beta * eps * (2.0 + ratio)
 
 
 @pytest.mark.parametrize("family", FAMILIES)
