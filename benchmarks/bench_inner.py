@@ -25,13 +25,15 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from are_ref.sets import FAMILIES as SET_FAMILIES
 from are_ref.stage import solve_stage, solve_stage_cvxpy
 from are_ref.worst_case import worst_case, worst_case_cvxpy
 from benchmarks.common import Comparison, best_time, markdown_table, mean_time, write_json
 
 __all__ = ["main", "run"]
 
-FAMILIES = ("kl", "entropy")
+#: every built-in family, kl first (the order of the published tables)
+FAMILIES: tuple[str, ...] = tuple(sorted(SET_FAMILIES, reverse=True))
 DESCRIPTION = "Throughput of worst_case and solve_stage against their cvxpy definitions."
 WORST_CASE_TARGET = 1000.0
 STAGE_TARGET = 100.0
