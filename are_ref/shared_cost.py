@@ -33,10 +33,9 @@ The moments μ = m T (T the n × (L+1) Chebyshev basis at t, shared by all rows)
 afterwards each Newton step on β costs O(L) per row instead of O(n) exponentials. The derivatives
 −Z' = Σ_j m_j ĉ_j e^{−βĉ_j} and Z'' = Σ_j m_j ĉ_j² e^{−βĉ_j} are the same series in the moments ν, ξ of ĉ m and
 ĉ² m, fixed linear combinations of μ (ĉ T_l = (T_l + (T_{l+1} + T_{|l−1|})/2)/2, exact for l ≤ L − 1 and
-L − 2). The scaled Bessel values e^{−z}I_l(z) are
-computed by Miller's backward recurrence on the ratios I_l/I_{l−1} = z/(2l + z I_{l+1}/I_l), normalised by
-e^{−z}(I_0 + 2 Σ_{l≥1} I_l) = 1 (:func:`scaled_bessel`), which also gives 1 − e^{−z}I_0 without cancellation
-(so log Z and the dual stay accurate at small β).
+L − 2). The scaled Bessel values e^{−z}I_l(z) are computed by Miller's backward recurrence on the ratios
+I_l/I_{l−1} = z/(2l + z I_{l+1}/I_l), normalised by e^{−z}(I_0 + 2 Σ_{l≥1} I_l) = 1 (:func:`scaled_bessel`), which
+also gives 1 − e^{−z}I_0 without cancellation (so log Z and the dual stay accurate at small β).
 
 Error bound. Since Σ_l |a_l| = 1 and |μ_rl| ≤ μ_r0, the truncated sums err by the tail plus rounding. From
 I_{l−1} − I_{l+1} = (2l/z) I_l and I_l > 0, I_{l+1}/I_l < z/(2(l+1)), so for q = z/(2(L+2)) < 1
@@ -51,7 +50,7 @@ epsilon, checked against an elementwise evaluation in the tests) times the size 
 Σ_l |a_l| (l + 1) (the moments and the coefficients from recurrences lose about one ulp per order). The solver
 computes this bound for every row; a row whose bound on E_p ĉ (relative to span) exceeds :data:`ACCEPT_RTOL`
 (large β, tiny Z: partial supports far above the global minimum, or radii near the corner), or whose Newton
-iteration does not settle, is handed to the exact elementwise solver :func:`~are_ref.worst_case.worst_case`.
+iteration does not settle, is handed to the exact elementwise KL-ball solver :func:`~are_ref.kl_ball.solve_kl_ball`.
 
 The closed forms of :mod:`are_ref.worst_case` are kept: constant costs on the support and radius 0 (p = m),
 radius ≥ −log m(argmin) (p = m restricted to the argmin, λ = 0).
@@ -77,7 +76,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from are_ref.worst_case import SET_ATOL, worst_case
+from are_ref.kl_ball import solve_kl_ball
+from are_ref.worst_case import SET_ATOL
 
 __all__ = [
     "ACCEPT_RTOL",
@@ -126,12 +126,12 @@ class SharedCostResult:
     error : (B,) float64
         Bound on |value − c·p̄| with p̄ the exact tilt at ``beta`` (0 for the closed forms and exact rows).
     method : (B,) int8
-        PLAIN (p = m), CORNER (m on the argmin), MOMENTS (tilt from the moments), EXACT (worst_case).
+        PLAIN (p = m), CORNER (m on the argmin), MOMENTS (tilt from the moments), EXACT (solve_kl_ball).
     order : int
         The largest Chebyshev order L used.
     c, base, shift : the shared costs (n,), the bases ((B, n), or (n,) shared by every row; referenced, not
         copied) and each row's min of ĉ over its support (B,), from which :meth:`kernel` forms p̄.
-    exact_rows, exact_p : the rows solved by :func:`~are_ref.worst_case.worst_case` and their minimisers.
+    exact_rows, exact_p : the rows solved by :func:`~are_ref.kl_ball.solve_kl_ball` and their minimisers.
     nominal : (B,) float64
         m_r·c, the base's own value (for the kl family the nominal row's: P·V without a second pass over P).
     """
@@ -558,7 +558,7 @@ def shared_cost_worst_case(
     ex_p = np.zeros((0, n))
     if ex_rows.size:
         mb = np.broadcast_to(m, (ex_rows.size, n)) if shared else m[ex_rows]
-        wc = worst_case(cv, mb, rad[ex_rows], "kl")
+        wc = solve_kl_ball(np.broadcast_to(cv, mb.shape).copy(), np.ascontiguousarray(mb), rad[ex_rows])
         value[ex_rows], dual[ex_rows], lam[ex_rows] = wc.value, np.minimum(wc.dual, wc.value), wc.multiplier
         method[ex_rows] = EXACT
         beta[ex_rows] = np.where(wc.multiplier > 0, span / np.where(wc.multiplier > 0, wc.multiplier, 1.0), np.inf)
@@ -576,10 +576,10 @@ def _newton(
 ) -> tuple[NDArray[np.bool_], NDArray[np.bool_], Array, _Moments]:
     """β with KL(p_β ‖ m) = r per row from the normalised moments mu (L+1, B), l-major.
 
-    Safeguarded Newton on g(u) = log KL − log r, u = log β, with
-    g'(u) = β² Var_p(ĉ)/KL; a step that leaves the bracket is replaced by bisection (or a step of ±2 while the
-    bracket is open). β is capped at ``beta_cap`` (the order's reach): a row with KL(β_cap) < r escalates.
-    Returns done, escalate, β and the moments at β (for the done rows).
+    Safeguarded Newton on g(u) = log KL − log r, u = log β, with g'(u) = β² Var_p(ĉ)/KL; a step that leaves the
+    bracket is replaced by bisection (or a step of ±2 while the bracket is open). β is capped at ``beta_cap``
+    (the order's reach): a row with KL(β_cap) < r escalates. Returns done, escalate, β and the moments at β
+    (for the done rows).
     """
     B = r.shape[0]
     mean_m = 0.5 * (1.0 + mu[1])

@@ -29,8 +29,7 @@ def polish_corner(
 
     With S the support of x0 and C the |S| cheapest columns of c = Mᵀx0 (scaled M ∈ [0, 1]), solve
     (M_SC q_C)_a = v (a ∈ S), Σ q_C = 1 and (M_SCᵀ x_S)_j = w (j ∈ C), Σ x_S = 1 (square when
-    |S| = |C|), as in support enumeration. Returns x (B, k), the candidate q (B, n) (NaN rows where
-    this fails)
+    |S| = |C|), as in support enumeration. Returns x (B, k), the candidate q (B, n) (NaN rows where this fails)
     and a success mask; the caller certifies both (q must lie in the set).
     """
     B, k, n = M.shape

@@ -1,6 +1,6 @@
 """Exact tabular solvers on finite games: robust evaluation, robust best response, the exploitability
 certificate, and the ARE solver (``docs/tabular.md``). The Bellman operators themselves live in
-:mod:`are_ref.bellman`.
+:mod:`are_ref.operators` (one module per structure, applied to a prepared :class:`are_ref.problem.AgentProblem`).
 """
 
 from tabular.are import METHODS, AREResult, is_zero_sum, solve_are

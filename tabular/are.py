@@ -451,13 +451,11 @@ def _homotopy(game: Game, spec: UncertaintySpec, tol: float, max_iter: int, prog
 def _tighten(
     sysm: _System, policy: list[Array], V: Array, supports: list[Mask]
 ) -> tuple[list[Array], bool, int]:
-    """Newton on the exact equilibrium conditions with the given supports; returns the policy and
-    whether it is
+    """Newton on the exact equilibrium conditions with the given supports; returns the policy and whether it is
     a valid KKT point (x ≥ 0, support actions tied, no off-support action better, V = T_π V).
 
     Unknowns: per (agent, state) the probabilities of the support actions but the first (the first takes the
-    rest, so every iterate sums to one), and every V_i(s); equations: the support actions' robust
-    action values
+    rest, so every iterate sums to one), and every V_i(s); equations: the support actions' robust action values
     equal the first one's, and V_i = T_π V_i.
     """
     N, S, counts, sc = sysm.N, sysm.S, sysm.counts, sysm.scale
@@ -510,9 +508,9 @@ def _tighten(
     return pols, True, its
 
 
-def _tracing(game: Game, spec: UncertaintySpec, tol: float, seed: int) -> AREResult:
+def _tracing(game: Game, spec: UncertaintySpec, tol: float, max_iter: int, seed: int) -> AREResult:
     """The smoothed tracing homotopy of :mod:`tabular.tracing`, certified here as every method is."""
-    tr = solve_tracing(game, spec, tol=tol, seed=seed)
+    tr = solve_tracing(game, spec, tol=tol, max_iter=max_iter, seed=seed)
     return _result(game, spec, tr.policy, tol, tr.iterations, "tracing", tr.message, tr.certificate)
 
 
@@ -537,8 +535,9 @@ def solve_are(
         method: one of :data:`METHODS` (see the module docstring for what each guarantees).
         tol: the robust exploitability (sum over agents of the sup-norm gaps) below which the result counts as
             an ARE.
-        max_iter: the method's iteration budget (homotopy: Newton iterations over all levels; minimax and best
-            response: operator applications per agent; best-response dynamics: rounds).
+        max_iter: the method's iteration budget (homotopy: Newton iterations over all levels; tracing:
+            predictor-corrector steps per path; minimax and best response: operator applications per agent;
+            best-response dynamics: rounds).
         progress: show a tqdm progress bar.
         seed: the homotopy's prior: 0 for the uniform prior (the principal branch of the logit correspondence),
             k > 0 for a Dirichlet(1) prior drawn from ``numpy.random.default_rng(k)``; a different prior follows
@@ -574,7 +573,7 @@ def solve_are(
             res = _minimax(game, spec, tol, max_iter, progress)
             if res.converged:
                 return res
-            hom = (_tracing(game, spec, tol, seed) if tracing_applies(game, spec)
+            hom = (_tracing(game, spec, tol, max_iter, seed) if tracing_applies(game, spec)
                    else _homotopy(game, spec, tol, max_iter, progress, seed))
             if hom.converged or hom.exploitability.total <= res.exploitability.total:
                 return AREResult(policy=hom.policy, values=hom.values, exploitability=hom.exploitability,
@@ -589,7 +588,7 @@ def solve_are(
         if not tracing_applies(game, spec):
             raise ValueError("method 'tracing' needs N >= 2, perturb_own off and a rectangular or pooled stage "
                              f"(got N = {game.n_agents}, {spec.label()})")
-        return _tracing(game, spec, tol, seed)
+        return _tracing(game, spec, tol, max_iter, seed)
     if method == "best_response":
         if game.n_agents != 1:
             raise ValueError(f"method 'best_response' needs a one-agent game, got N = {game.n_agents}")
