@@ -9,9 +9,8 @@
    timed on its own, cold and warm-started from the previous multipliers (and warm for the entropy family);
    the rest of a sweep is the stage.
 2. How the cost of ``solve_are`` grows with S (100, 300, 1000, 3000; ``--quick``: 50, 100, 200) and with the
-   joint action count (S = 100, A_i = 2, 3, 5, 8), as Markdown tables. The game is a seeded random
-   zero-sum game
-   (R_1 = −R_0) under kl/rectangular ρ = 0.3 with ``method="minimax"``, the method that scales; the table
+   joint action count (S = 100, A_i = 2, 3, 5, 8), as Markdown tables. The game is a seeded random zero-sum
+   game (R_1 = −R_0) under kl/rectangular ρ = 0.3 with ``method="minimax"``, the method that scales; the table
    reports the certificate too (minimax is not an ARE for robust sets in general: see ``docs/tabular.md``).
 """
 
@@ -25,8 +24,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from are_ref import UncertaintySpec, games
-from are_ref.bellman import environment_worst_case, evaluation_operator, nominal_operator, optimality_operator
 from are_ref.game import Game
+from are_ref.operators import environment_worst_case, evaluation_operator, nominal_operator, optimality_operator
 from benchmarks.common import best_time, environment
 from tabular import solve_are
 
