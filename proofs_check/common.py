@@ -93,7 +93,7 @@ def random_case(
     ri = float(np.exp(rng.uniform(np.log(0.05), np.log(0.8)))) if rho_int is None else rho_int
     re = float(np.exp(rng.uniform(np.log(0.05), np.log(0.8)))) if rho_env is None else rho_env
     spec = UncertaintySpec(
-        family=family,  # type: ignore[arg-type]
+        family=family,
         rho_int=ri if interaction else None,
         rho_env=re if environment else None,
     )

@@ -288,7 +288,7 @@ def _tabular() -> tuple[Callable[..., Any], Callable[..., Any]] | None:
 
 def _specs(family: str) -> list[UncertaintySpec]:
     return [
-        UncertaintySpec(family=family, rho_int=0.3, rho_env=0.3, structure=s)  # type: ignore[arg-type]
+        UncertaintySpec(family=family, rho_int=0.3, rho_env=0.3, structure=s)
         for s in ("rectangular", "sequential", "pooled")
     ]
 

@@ -187,7 +187,7 @@ def test_toy_family_runs_through_the_operators(scaled_kl: str, structure: str) -
     nu = view.joint_other(pol)
     R, P = np.asarray(view.rewards), np.asarray(view.transitions)
     V = np.linspace(0.0, 1.0, g.n_states)
-    toy = UncertaintySpec(family=scaled_kl, rho_int=0.1, rho_env=0.2, structure=structure)  # type: ignore[arg-type]
+    toy = UncertaintySpec(family=scaled_kl, rho_int=0.1, rho_env=0.2, structure=structure)
     kl = UncertaintySpec(family="kl", rho_int=SCALE * 0.1, rho_env=SCALE * 0.2, structure=structure)
     ev_toy = evaluation_operator(R, P, g.gamma, nu, V, pol[0], toy)
     ev_kl = evaluation_operator(R, P, g.gamma, nu, V, pol[0], kl)
