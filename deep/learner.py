@@ -276,10 +276,10 @@ class MultiAgentLearner(NaturePerturbations):
 
         x (N, M, S); own_logp (N, M, A_max) log π_i; other_logq (N, M, O_max) log q_i. Q is not differentiated
         unless ``grad_x`` (then the gradient reaches x; the caller freezes the critic's parameters).
-        Returns (value, surrogate), each (N, M): in "exact" mode both
-        are Σ π_i(a) q_i(b) Q_i(x, a, b); in "sample" mode the value is the mean over K sampled joint actions and
-        the surrogate's gradient is the score-function estimate Σ_k ∇log p(a^k) (Q^k − baseline_k)/K (Eq. 17–18)
-        with the leave-one-out baseline.
+
+        Returns (value, surrogate), each (N, M): in "exact" mode both are Σ π_i(a) q_i(b) Q_i(x, a, b); in
+        "sample" mode the value is the mean over K sampled joint actions and the surrogate's gradient is the
+        score-function estimate Σ_k ∇log p(a^k) (Q^k − baseline_k)/K (Eq. 17–18) with the leave-one-out baseline.
         """
         n, m, _ = x.shape
         enc = self._joint_enc  # (n, A, O, F)

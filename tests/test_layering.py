@@ -181,7 +181,7 @@ def test_no_cycle_inside_a_package() -> None:
 
 
 def test_the_import_linter_contract_states_the_same_layers() -> None:
-    """pyproject.toml's contract (run by ``make test``) and this test's table describe one layering."""
+    """pyproject.toml's contracts (run by ``make test``) and this test's table describe one layering."""
     config = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))["tool"]["importlinter"]
     assert sorted(config["root_packages"]) == sorted(LAYERS)
     contracts = {c["type"]: c for c in config["contracts"]}
@@ -190,6 +190,7 @@ def test_the_import_linter_contract_states_the_same_layers() -> None:
     assert layers == [sorted(p for p, lvl in LAYERS.items() if lvl == level) for level in by_level]
     same_layer = [sorted(p for p, lvl in LAYERS.items() if lvl == level) for level in by_level]
     assert sorted(contracts["independence"]["modules"]) in same_layer
+    assert sorted(contracts["acyclic_siblings"]["ancestors"]) == sorted(LAYERS)
 
 
 def _tree(root: Path, files: dict[str, str]) -> None:

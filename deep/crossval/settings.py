@@ -96,6 +96,6 @@ def spec_for(learner: str, family: str, rho: float = RHO) -> UncertaintySpec:
     baselines are judged under ARE-AC's spec)."""
     rho_int: float | None = None if learner == "eom" else rho
     rho_env: float | None = None if learner == "iom" else rho
-    return UncertaintySpec(family=family, rho_int=rho_int, rho_env=rho_env, structure="rectangular")  # type: ignore[arg-type]
+    return UncertaintySpec(family=family, rho_int=rho_int, rho_env=rho_env, structure="rectangular")
 
 
