@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from are_ref.operators import evaluation_operator
 from proofs_check.common import RandomCase, case_sizes, plt_module, random_case, save_counterexample, slug
 from proofs_check.operators import AUDIT_FAMILIES, apply_operator
 from proofs_check.verdict import Verdict
@@ -279,18 +280,14 @@ def _op_for(case: RandomCase, structure: str, mode: str, resolution: int) -> Ope
 
 
 def _bellman_crosscheck(case: RandomCase, structure: str, rng: np.random.Generator) -> float | None:
-    """max |T_x V (this module) − T_x V (are_ref.bellman.evaluation_operator)| on a few V; None if absent."""
-    try:
-        from are_ref import bellman
-    except ImportError:
-        return None
+    """max |T_x V (this module) − T_x V (are_ref.operators.evaluation_operator)| on a few V."""
     p = case.problem
     spec = replace(case.spec, structure=structure)  # type: ignore[arg-type]
     scale = float(np.abs(case.game.rewards).max()) / (1.0 - case.game.gamma)
     worst = 0.0
     for _ in range(3):
         V = scale * rng.uniform(-1, 1, size=p.n_states)
-        theirs = bellman.evaluation_operator(p.rewards, p.transitions, p.gamma, p.nu, V, case.x, spec).values
+        theirs = evaluation_operator(p.rewards, p.transitions, p.gamma, p.nu, V, case.x, spec).values
         mine = apply_operator(p, structure, V[None], case.x).value[0]
         worst = max(worst, float(np.max(np.abs(theirs - mine))))
     return worst
@@ -302,15 +299,11 @@ def _ratio_of(case: RandomCase, structure: str, mode: str, V1: Array, V2: Array)
 
 
 def _bellman_ratio(case: RandomCase, structure: str, V1: Array, V2: Array) -> float | None:
-    """The ratio of the pair (V1, V2) through are_ref.bellman's evaluation operator; None if absent."""
-    try:
-        from are_ref import bellman
-    except ImportError:
-        return None
+    """The ratio of the pair (V1, V2) through are_ref.operators' evaluation operator."""
     p = case.problem
     spec = replace(case.spec, structure=structure)  # type: ignore[arg-type]
-    t1 = bellman.evaluation_operator(p.rewards, p.transitions, p.gamma, p.nu, V1, case.x, spec).values
-    t2 = bellman.evaluation_operator(p.rewards, p.transitions, p.gamma, p.nu, V2, case.x, spec).values
+    t1 = evaluation_operator(p.rewards, p.transitions, p.gamma, p.nu, V1, case.x, spec).values
+    t2 = evaluation_operator(p.rewards, p.transitions, p.gamma, p.nu, V2, case.x, spec).values
     return float(np.max(np.abs(t1 - t2)) / np.max(np.abs(V1 - V2)))
 
 

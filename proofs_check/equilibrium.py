@@ -15,7 +15,8 @@ Two engines:
 
 - ``tabular`` (the project's exact solver, :func:`tabular.solve_are`), with its certificate recomputed by this
   module's own operators where they apply;
-- ``local`` (used when :mod:`tabular` is not importable): one-state two-player 2×2 games only, where an ARE
+- ``local`` (independent of :mod:`tabular`; the tests check the two engines against each other): one-state
+  two-player 2×2 games only, where an ARE
   is a pair (x, y) of mixed actions with each a robust best response at the stage (the environment has nothing
   to perturb with one state). A grid over (x, y), zoomed around its best point, on the exact exploitability.
 """
@@ -43,6 +44,8 @@ from proofs_check.operators import (
     rect_opt,
 )
 from proofs_check.verdict import Verdict
+from tabular.are import solve_are
+from tabular.exploitability import robust_exploitability
 
 __all__ = [
     "EquilibriumCase",
@@ -261,29 +264,9 @@ def _candidates(game: Game, limit: int = 16) -> list[tuple[str, list[Array]]]:
 
 
 def _tabular() -> tuple[Callable[..., Any], Callable[..., Any]] | None:
-    """(solve_are, robust_exploitability) of the project's tabular package, or None while it lacks them.
-
-    Looked up in the package namespace, then in its modules ``tabular.are`` and ``tabular.exploitability``.
-    """
-    import importlib
-
-    found: dict[str, Any] = {}
-    for name, modules in (
-        ("solve_are", ("tabular", "tabular.are")),
-        ("robust_exploitability", ("tabular", "tabular.exploitability")),
-    ):
-        for mod_name in modules:
-            try:
-                mod = importlib.import_module(mod_name)
-            except ImportError:
-                continue
-            fn = getattr(mod, name, None)
-            if fn is not None:
-                found[name] = fn
-                break
-    if len(found) < 2:
-        return None
-    return found["solve_are"], found["robust_exploitability"]
+    """(solve_are, robust_exploitability) of the project's tabular package (imported directly: proofs_check
+    sits above tabular in the layering)."""
+    return solve_are, robust_exploitability
 
 
 def _specs(family: str) -> list[UncertaintySpec]:
