@@ -538,3 +538,32 @@ def test_documented_example_loads() -> None:
         path.write_text(blocks[0], encoding="utf-8")
         game = load_game(path)
     assert_identical(game, builtin.make("matching_pennies"))
+
+
+# --------------------------------------------------------------------------------------------------
+# The file format apart from the model (are_ref.game_format)
+
+
+@pytest.mark.parametrize("suffix", [".json", ".npz"])
+def test_the_format_module_reads_back_the_fields_it_writes(tmp_path: Path, suffix: str) -> None:
+    """write_game_file / read_game_file know files, not games: the fields come back exactly, and Game accepts them."""
+    from are_ref.game_format import read_game_file, write_game_file
+
+    game = small_game(name="g", agent_names=("row", "col"))
+    fields = game._file_fields()
+    path = tmp_path / f"g{suffix}"
+    write_game_file(path, fields)
+    back = read_game_file(path)
+    assert set(back) == set(fields)
+    for key in ("gamma", "initial", "rewards", "transitions"):
+        np.testing.assert_array_equal(back[key], fields[key])
+    assert Game(**back) == game
+    assert sorted(p.name for p in tmp_path.iterdir()) == [path.name]  # written atomically: no temporary left
+
+
+def test_the_format_module_refuses_an_unknown_suffix_before_writing(tmp_path: Path) -> None:
+    from are_ref.game_format import write_game_file
+
+    with pytest.raises(ValueError, match="unknown game file suffix '.txt'"):
+        write_game_file(tmp_path / "g.txt", small_game()._file_fields())
+    assert list(tmp_path.iterdir()) == []
