@@ -40,6 +40,7 @@ __all__ = [
     "FAMILIES",
     "EntropyFamily",
     "KLFamily",
+    "KernelConstants",
     "PooledPhi",
     "PooledRows",
     "SetFamily",
@@ -108,6 +109,20 @@ class PooledRows(Protocol):
         ...
 
 
+class KernelConstants(Protocol):
+    """What a closed form may reuse of a kernel P (S, k, n, S) across sweeps (:class:`are_ref.problem.AgentProblem`)."""
+
+    @property
+    def supports(self) -> NDArray[np.bool_]:
+        """(S, k, n, S): P > 0."""
+        ...
+
+    @property
+    def entropies(self) -> Array:
+        """(S, k, n): H(P_ab)."""
+        ...
+
+
 # ----------------------------------------------------------------------------------------------------
 # The family interface
 
@@ -159,8 +174,14 @@ class SetFamily(ABC):
         """d_ab(p) of the pooled budget: the divergence, clipped at 0 (a row cannot pay into the budget)."""
         return np.maximum(self.divergence(p, nominal), 0.0)
 
-    def pooled_rows(self, R: Array, P: Array, gamma: float, V: Array) -> PooledRows:
-        """Φ_ab(λ) = R_ab + min_p (γ p·V + λ d_ab(p)) in closed form for rewards (S, k, n), kernel (S, k, n, S)."""
+    def pooled_rows(
+        self, R: Array, P: Array, gamma: float, V: Array, *, constants: KernelConstants | None = None
+    ) -> PooledRows:
+        """Φ_ab(λ) = R_ab + min_p (γ p·V + λ d_ab(p)) in closed form for rewards (S, k, n), kernel (S, k, n, S).
+
+        ``constants``: the kernel's supports and entropies, computed once per solve (an
+        :class:`~are_ref.problem.AgentProblem` is one); computed here when None.
+        """
         raise ValueError(f"the {self.name!r} family has no closed form of the pooled structure's Φ")
 
     def __repr__(self) -> str:
@@ -193,8 +214,10 @@ class KLFamily(SetFamily):
         extra = [] if np.all(s) else [p[np.flatnonzero(~s)] == 0]
         return cp.sum(cp.rel_entr(p[np.flatnonzero(s)], nominal[s])) <= rho, extra
 
-    def pooled_rows(self, R: Array, P: Array, gamma: float, V: Array) -> PooledRows:
-        return _KLPooledRows(R, P, gamma, V)
+    def pooled_rows(
+        self, R: Array, P: Array, gamma: float, V: Array, *, constants: KernelConstants | None = None
+    ) -> PooledRows:
+        return _KLPooledRows(R, P, gamma, V, P > 0 if constants is None else constants.supports)
 
 
 class EntropyFamily(SetFamily):
@@ -224,8 +247,11 @@ class EntropyFamily(SetFamily):
 
         return cp.sum(cp.entr(p)) >= float(shannon_entropy(nominal)) - rho, []
 
-    def pooled_rows(self, R: Array, P: Array, gamma: float, V: Array) -> PooledRows:
-        return _EntropyPooledRows(self, R, P, gamma, V)
+    def pooled_rows(
+        self, R: Array, P: Array, gamma: float, V: Array, *, constants: KernelConstants | None = None
+    ) -> PooledRows:
+        h = shannon_entropy(P) if constants is None else constants.entropies
+        return _EntropyPooledRows(self, R, P, gamma, V, h)
 
 
 def kl_to_uniform(rows: Array) -> Array:
@@ -256,10 +282,9 @@ def kl_to_uniform(rows: Array) -> Array:
 class _KLPooledRows:
     """kl: Φ_ab(λ) = R_ab + γ min V − λ log E_{P_ab} exp(−γ(V − min V)/λ), the Gibbs tilt of P_ab."""
 
-    def __init__(self, R: Array, P: Array, gamma: float, V: Array) -> None:
+    def __init__(self, R: Array, P: Array, gamma: float, V: Array, supp: NDArray[np.bool_]) -> None:
         self.R, self.P = R, P
         c = gamma * V
-        supp = P > 0
         self.supp = supp
         self.cmin = np.min(np.where(supp, c, np.inf), axis=-1)  # (S, k, n)
         self.shift = np.where(supp, c - self.cmin[..., None], 0.0)
@@ -298,12 +323,12 @@ class _EntropyPooledRows:
     """entropy: Φ_ab(λ) − R_ab = D_ab(min(λ, μ*_ab)), D_ab(μ) = μ H(P_ab) − μ log Σ_s' exp(−γV(s')/μ), with μ*_ab
     the multiplier of the radius-0 entropy worst case (the dual function capped at its maximiser)."""
 
-    def __init__(self, family: SetFamily, R: Array, P: Array, gamma: float, V: Array) -> None:
+    def __init__(self, family: SetFamily, R: Array, P: Array, gamma: float, V: Array, h: Array) -> None:
         self.R = R
         c = gamma * V
         S = V.shape[0]
         rows = P.reshape(-1, S)
-        self.h = shannon_entropy(P)
+        self.h = h
         m, r = family.kl_ball(rows, 0.0)
         wc0 = solve_kl_ball(np.broadcast_to(c, rows.shape).copy(), m, r)
         shape = R.shape

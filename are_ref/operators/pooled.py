@@ -318,7 +318,7 @@ def evaluate(problem: AgentProblem, V: Array, x: Array, *, tol: float) -> Bellma
     assert spec.rho_env is not None
     R, P, g, N = problem.rewards, problem.transitions, problem.gamma, problem.nu
     S = problem.n_states
-    env = problem.family.pooled_rows(R, P, g, V)
+    env = problem.family.pooled_rows(R, P, g, V, constants=problem)
     lm = np.full(S, multiplier_bound(g, V, spec.rho_env))
     tol_a = tol * (1.0 + np.abs(R).max(axis=(1, 2)) + g * np.abs(V).max())
     pe = pooled_evaluate(env, np.arange(S), x, N, spec, tol_a, lm)
@@ -333,7 +333,7 @@ def optimise(problem: AgentProblem, V: Array, *, tol: float, warm: BellmanResult
     assert spec.rho_env is not None
     R, P, g, N = problem.rewards, problem.transitions, problem.gamma, problem.nu
     S, k, n = R.shape
-    env = problem.family.pooled_rows(R, P, g, V)
+    env = problem.family.pooled_rows(R, P, g, V, constants=problem)
     lm = np.full(S, multiplier_bound(g, V, spec.rho_env))
     scale = 1.0 + np.ptp(R, axis=(1, 2)) + g * float(np.ptp(V))
     tol_a = tol * scale
