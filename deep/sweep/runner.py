@@ -172,7 +172,6 @@ def _record_failure(run_dir: Path, attempt: int, kind: str, err: BaseException) 
         "host": started.get("host"),
         "pid": started.get("pid"),
         "node_id": started.get("node_id"),
-        "node_ip": started.get("node_ip"),
         "time": started.get("time"),
         "finished": now(),
         "kind": kind,
@@ -349,8 +348,14 @@ def _drive(
 
         def submit(spec: RunSpec) -> None:
             attempt = _prepare_attempt(runs_dir / spec.run_id, spec)
+            # SPREAD: runs are long and independent; on a cluster they go to the least loaded nodes rather than
+            # filling the driver's node first (Ray's default packs a node to half its CPUs before spilling)
             ref = remote.options(
-                **spec.resources.ray_options(), max_retries=0, retry_exceptions=False, name=f"run {spec.run_id}"
+                **spec.resources.ray_options(),
+                max_retries=0,
+                retry_exceptions=False,
+                name=f"run {spec.run_id}",
+                scheduling_strategy="SPREAD",
             ).remote(fn_ref, spec.to_json(), str(runs_dir / spec.run_id), attempt)
             pending[ref] = (spec, attempt)
             if spec.run_id not in ran:

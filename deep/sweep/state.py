@@ -131,7 +131,9 @@ def run_state(run_dir: Path) -> RunState:
     failed = read_json(run_dir / FAILED) if (run_dir / FAILED).exists() else None
     if failed is not None:
         err = f"{failed.get('error_type', 'Error')}: {failed.get('error', '')}"
-        return RunState(rid, "failed", n, next_attempt, str(failed.get("kind", "exception")), one_line(err))
+        kind = str(failed.get("kind", "exception"))
+        status: Status = "interrupted" if kind == "interrupted" else "failed"
+        return RunState(rid, status, n, next_attempt, kind, one_line(err))
     if (run_dir / FAILED).exists():
         return RunState(rid, "failed", n, next_attempt, "exception", "FAILED.json is unreadable")
     if n:

@@ -44,16 +44,11 @@ class RunFolderError(OSError):
 
 
 def node_identity() -> dict[str, Any]:
-    """The Ray node this process runs on (``node_id``, ``node_ip``), or Nones outside a Ray worker."""
+    """The Ray node this process runs on (``node_id``, Ray's hex id), None outside a Ray worker."""
     ray = sys.modules.get("ray")
     if ray is None or not ray.is_initialized():
-        return {"node_id": None, "node_ip": None}
-    ctx = ray.get_runtime_context()
-    node_id = ctx.get_node_id()
-    ip = None
-    with contextlib.suppress(Exception):
-        ip = ray.util.get_node_ip_address()
-    return {"node_id": node_id, "node_ip": ip}
+        return {"node_id": None}
+    return {"node_id": ray.get_runtime_context().get_node_id()}
 
 
 def _limit_threads() -> None:
@@ -112,6 +107,8 @@ def execute_run(run_fn: RunFn, spec: Mapping[str, Any], run_dir: str | Path, att
     ``attempt-<attempt>/log.txt``, then moves the outputs up from ``work/`` and writes ``DONE.json`` last; if the
     function raises, writes ``FAILED.json`` (kind ``"exception"``, with the traceback) instead and leaves ``work/``
     for the next attempt. Returns the outcome record. A worker that dies leaves neither: the driver records that.
+    A worker told to exit (SystemExit: Ray ends the tasks of a driver that died) records the attempt as
+    ``"interrupted"`` and exits.
     """
     _limit_threads()
     rdir = Path(run_dir)
@@ -158,15 +155,20 @@ def execute_run(run_fn: RunFn, spec: Mapping[str, Any], run_dir: str | Path, att
         write_json(rdir / DONE, done)
         return {"run_id": rid, "status": "done", "attempt": attempt, "duration_s": duration}
     except (Exception, SystemExit) as err:
+        # SystemExit: the process was told to exit mid-run (Ray ends the workers of a driver that died, or a
+        # shutdown): the attempt is interrupted, not failed by the run function, and the process exits as told
+        stopped = isinstance(err, SystemExit)
         failed = {
             **started,
             "finished": now(),
-            "kind": "exception",
+            "kind": "interrupted" if stopped else "exception",
             "error_type": type(err).__name__,
-            "error": str(err),
+            "error": f"the worker process was told to exit (code {err})" if stopped else str(err),
             "traceback": traceback.format_exc(),
             "log_tail": log_tail(adir / LOG),
         }
         write_json(adir / FAILED, failed)
         write_json(rdir / FAILED, failed)
+        if stopped:
+            raise
         return {"run_id": rid, "status": "failed", "attempt": attempt, "error": f"{type(err).__name__}: {err}"}
