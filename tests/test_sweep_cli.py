@@ -63,3 +63,28 @@ def test_bad_input_exits_2_naming_the_problem(tmp_path: Path, capsys: pytest.Cap
     assert "grid.algo" in capsys.readouterr().err
     assert main(["report", str(tmp_path / "nothing")]) == 2
     assert "not a sweep folder" in capsys.readouterr().err
+
+
+def test_status_shows_each_run_and_whether_a_sweep_holds_the_folder(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``--status`` without Ray: one run done, one whose attempt started (interrupted, or running while a driver
+    holds the folder's lock), the others not started."""
+    from deep.sweep.config import load_config
+    from deep.sweep.runner import _sweep_lock
+    from deep.sweep.state import write_json
+
+    out = tmp_path / "s"
+    rids = load_config(SMOKE).run_ids
+    write_json(out / "runs" / rids[0] / "attempt-1" / "STARTED.json", {"host": "h1", "node_id": "abcdef0123456789"})
+    write_json(out / "runs" / rids[0] / "DONE.json", {"attempt": 1})
+    write_json(out / "runs" / rids[1] / "attempt-1" / "STARTED.json", {"host": "h2", "node_id": "99"})
+    assert main(["sweep", str(SMOKE), "--status", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "no sweep is running" in text and "1 done, 1 interrupted, 2 pending" in text
+    assert f"{rids[0]}  done, 1 attempt(s)  host h1 node abcdef012345" in text
+    assert f"{rids[1]}  interrupted, 1 attempt(s)  host h2 node 99  interrupted:" in text
+    with _sweep_lock(out):
+        assert main(["sweep", str(SMOKE), "--status", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "a sweep is running on it" in text and f"{rids[1]}  running, 1 attempt(s)  host h2 node 99\n" in text

@@ -5,8 +5,9 @@ The main CLI (``are_ref/cli.py``) adds them with :func:`add_sweep_parser` / :fun
 (or the report is written), 1 when some runs are not done, 130 when interrupted. Bad input raises ValueError
 (the main CLI prints it and exits with 2).
 
-    are-ref sweep configs/table1.toml [--out DIR] [--address auto|ray://HOST:PORT] [--max-retries N] [--resume]
+    are-ref sweep configs/table1.toml [--out DIR] [--address HOST:PORT|auto] [--max-retries N] [--resume]
     are-ref sweep configs/table1.toml --dry-run
+    are-ref sweep configs/table1.toml --status [--out DIR]
     are-ref sweep configs/table1.toml --estimate [--steps-per-second FILE_OR_VALUE] [--cores N]
     are-ref report SWEEP_DIR [--out DIR] [--ddof 1] [--smooth 1]
 """
@@ -30,13 +31,22 @@ def add_sweep_parser(subparsers: Any) -> argparse.ArgumentParser:
     p = subparsers.add_parser("sweep", help="run a grid of training runs on Ray (resumable), or estimate its cost")
     p.add_argument("config", help="a sweep file (.toml or .yaml), e.g. configs/table1.toml")
     p.add_argument("--out", help="the sweep folder (default: runs/<sweep name>)")
-    p.add_argument("--address", help="a Ray cluster: 'auto' or 'ray://HOST:PORT' (default: start a local Ray)")
+    p.add_argument(
+        "--address",
+        help="a Ray cluster: HOST:PORT of its head (the --port of `ray start --head`), 'auto' or 'ray://HOST:PORT'"
+        " (default: start a local Ray); its token authentication is the cluster's: give the token in RAY_AUTH_TOKEN",
+    )
     p.add_argument("--num-cpus", type=int, help="cores of the local Ray (default: all of this machine's)")
     p.add_argument(
         "--max-retries", type=int, help="retries per run after its first attempt (default: the config's, else 2)"
     )
     p.add_argument("--resume", action="store_true", help="continue a sweep folder: skip done runs, retry failed ones")
     p.add_argument("--dry-run", action="store_true", help="list the runs and their state; run nothing")
+    p.add_argument(
+        "--status",
+        action="store_true",
+        help="every run's state, attempts and the host and Ray node of its last attempt (while a sweep runs, too)",
+    )
     p.add_argument("--estimate", action="store_true", help="print the sweep's cost in CPU-hours; run nothing")
     p.add_argument(
         "--steps-per-second",
@@ -92,6 +102,30 @@ def _dry_run(config: SweepConfig, out: Path, args: argparse.Namespace) -> int:
     return 0
 
 
+def _status(config: SweepConfig, out: Path) -> int:
+    """``--status``: counts, then one line per run (state, attempts, host and node of its last attempt)."""
+    from deep.sweep.runner import STARTED, sweep_running, sweep_states
+    from deep.sweep.state import attempt_dirs, read_json
+
+    running = sweep_running(out)
+    states = sweep_states(out, config)
+    counts: dict[str, int] = {}
+    lines = []
+    for s in states:
+        status = "running" if running and s.status == "interrupted" else s.status
+        counts[status] = counts.get(status, 0) + 1
+        attempts = attempt_dirs(out / "runs" / s.run_id)
+        last = read_json(attempts[-1][1] / STARTED) if attempts else None
+        where = f"  host {last.get('host')} node {str(last.get('node_id'))[:12]}" if last else ""
+        error = f"  {s.kind}: {s.error}" if s.error and status != "running" else ""
+        lines.append(f"  {s.run_id}  {status}, {s.attempts} attempt(s){where}{error}")
+    driver = "a sweep is running on it" if running else "no sweep is running on it"
+    print(f"sweep {config.name}: {len(states)} runs in {out} ({driver})")
+    print("  " + ", ".join(f"{n} {k}" for k, n in sorted(counts.items())))
+    print("\n".join(lines))
+    return 0
+
+
 def run_sweep_cmd(args: argparse.Namespace) -> int:
     """``are-ref sweep``: estimate, dry-run, or run (see the module docstring for exit codes)."""
     config = load_config(args.config)
@@ -102,6 +136,8 @@ def run_sweep_cmd(args: argparse.Namespace) -> int:
         print(est.describe(args.cores or os.cpu_count() or 1))
         return 0
     out = Path(args.out) if args.out else Path("runs") / config.name
+    if args.status:
+        return _status(config, out)
     if args.dry_run:
         return _dry_run(config, out, args)
     from deep.sweep.runner import run_sweep

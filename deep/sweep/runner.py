@@ -79,6 +79,7 @@ __all__ = [
     "resolve_run_fn",
     "run_state",
     "run_sweep",
+    "sweep_running",
     "sweep_states",
 ]
 
@@ -137,6 +138,20 @@ def _sweep_lock(sweep_dir: Path) -> Iterator[None]:
         yield
     finally:
         fh.close()
+
+
+def sweep_running(sweep_dir: Path) -> bool:
+    """Whether a sweep driver holds the lock of ``sweep_dir`` now (its runs in flight are running, not
+    interrupted)."""
+    lock = Path(sweep_dir) / ".lock"
+    if not lock.exists():
+        return False
+    with open(lock) as fh:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return True
+    return False
 
 
 def _check_folder(sweep_dir: Path, config: SweepConfig, resume: bool) -> None:
