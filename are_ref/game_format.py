@@ -10,13 +10,20 @@ shapes); :class:`~are_ref.game.Game` validates them as a game. :meth:`Game.save 
 
 - ``.json``: human-writable; floats are written with ``repr``, which round-trips every finite float64 exactly.
 - ``.npz``: compressed arrays for large games, the other fields as a JSON header in the 0-d string array ``meta``.
+
+Hostile files are refused with a ``ValueError`` that starts with the path, before anything large is allocated:
+an array over :data:`MAX_ARRAY_BYTES` (the size an ``.npz`` member declares in its header is checked before the
+member is read), a ``.json`` file over :data:`MAX_JSON_BYTES`, a number too large for float64, nesting deeper than
+:data:`MAX_JSON_DEPTH`, a duplicate key, text that is not UTF-8, and an ``.npz`` that is not a zip archive.
 """
 
 from __future__ import annotations
 
 import io
 import json
+import math
 import os
+import re
 import zipfile
 from collections.abc import Mapping
 from pathlib import Path
@@ -26,7 +33,18 @@ import numpy as np
 
 from are_ref.io import write_atomic
 
-__all__ = ["FORMAT_NAME", "FORMAT_VERSION", "SUFFIXES", "game_json", "read_game_file", "write_game_file"]
+__all__ = [
+    "FORMAT_NAME",
+    "FORMAT_VERSION",
+    "MAX_ARRAY_BYTES",
+    "MAX_JSON_BYTES",
+    "MAX_JSON_DEPTH",
+    "SUFFIXES",
+    "check_array_bytes",
+    "game_json",
+    "read_game_file",
+    "write_game_file",
+]
 
 FORMAT_NAME = "are-ref-game"
 """Value of the ``"format"`` field of a saved game (``docs/game-format.md``)."""
@@ -36,6 +54,42 @@ FORMAT_VERSION = 1
 
 SUFFIXES = (".json", ".npz")
 """The file suffixes a game file may have (case-insensitive)."""
+
+MAX_ARRAY_BYTES = 4 * 2**30
+"""The largest array a game may hold, in bytes (4 GiB: a float64 kernel of about 23,000 states × 1 joint action ×
+23,000 next states). Checked against the declared shape before allocating, when a file is read and when a
+generator such as ``games.make("random", ...)`` is asked for a game."""
+
+MAX_JSON_BYTES = 512 * 2**20
+"""The largest ``.json`` game file read, in bytes (512 MiB; Python's parsed lists take several times the text):
+larger games belong in ``.npz``."""
+
+MAX_JSON_DEPTH = 64
+"""The deepest list/object nesting accepted in a ``.json`` game file (a game needs at most N + 3 levels)."""
+
+
+def check_array_bytes(shape: tuple[int, ...], field: str, itemsize: int = 8) -> None:
+    """Raise ``ValueError`` naming ``field`` when an array of ``shape`` would exceed :data:`MAX_ARRAY_BYTES`.
+
+    Computed in Python integers, so a declared shape whose size overflows int64 is reported, not wrapped.
+    """
+    count = math.prod(int(d) for d in shape)
+    nbytes = count * int(itemsize)
+    if nbytes > MAX_ARRAY_BYTES:
+        raise ValueError(
+            f"{field}: an array of shape {tuple(int(d) for d in shape)} would take {_human_bytes(nbytes)}, over the "
+            f"limit of {_human_bytes(MAX_ARRAY_BYTES)} (are_ref.game_format.MAX_ARRAY_BYTES)"
+        )
+
+
+def _human_bytes(n: int) -> str:
+    value = float(n)
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
+        if value < 1024 or unit == "PiB":
+            return f"{value:.1f} {unit}" if unit != "B" else f"{n} B"
+        value /= 1024
+    raise AssertionError("unreachable")
+
 
 #: The fields of a game other than its arrays, in the order a ``.json`` file lists them.
 _NAME_FIELDS = ("name", "agent_names", "action_names", "state_names")
@@ -186,21 +240,84 @@ def _nested(value: Any, field: str, path: Path) -> np.ndarray:
             for k, sub in enumerate(item):
                 check(sub, depth + 1, f"{where}[{k}]")
         elif isinstance(item, bool) or not isinstance(item, int | float):
-            raise ValueError(f"{path}: field {field!r} must hold numbers, but {field}{where} = {item!r}")
+            raise ValueError(f"{path}: field {field!r} must hold numbers, but {field}{where} = {_short(item)}")
+        elif isinstance(item, int) and abs(item) > _FLOAT_MAX_INT:
+            raise ValueError(f"{path}: field {field!r} holds a number too large for float64 at {field}{where} "
+                             f"({_short(item)})")
 
+    check_array_bytes(tuple(shape), f"{path}: field {field!r}")
     check(value, 0, "")
     return np.array(value, dtype=np.float64).reshape(shape)
 
 
+#: The largest integer that converts to a finite float64.
+_FLOAT_MAX_INT = int(np.finfo(np.float64).max)
+
+
+def _short(item: Any, limit: int = 60) -> str:
+    """repr of a JSON value, cut to ``limit`` characters (a 400-digit integer or a huge list stays readable)."""
+    if isinstance(item, int) and not isinstance(item, bool) and abs(item) > 10**limit:
+        return f"an integer of about 10^{len(str(abs(item))) - 1}"
+    text = repr(item)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _reject_duplicates(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    """json object_pairs_hook: a key given twice is an error (the format allows each field once)."""
+    out: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in out:
+            raise _DuplicateKey(key)
+        out[key] = value
+    return out
+
+
+class _DuplicateKey(ValueError):
+    def __init__(self, key: str) -> None:
+        super().__init__(key)
+        self.key = key
+
+
+def _json_depth_ok(text: str) -> bool:
+    """Whether the nesting of ``[``/``{`` outside strings stays within :data:`MAX_JSON_DEPTH` (vectorised: the
+    strings are blanked by one regular expression, then the depth is a cumulative sum over the brackets)."""
+    stripped = _JSON_STRING.sub('""', text).encode("utf-8")
+    codes = np.frombuffer(stripped, dtype=np.uint8)
+    step = (codes == ord("[")).astype(np.int64) + (codes == ord("{")) - (codes == ord("]")) - (codes == ord("}"))
+    return codes.size == 0 or int(np.cumsum(step).max()) <= MAX_JSON_DEPTH
+
+
+_JSON_STRING = re.compile(r'"(?:[^"\\]|\\.)*"')
+
+
+def _loads(text: str, path: Path, what: str) -> Any:
+    """json.loads with the format's rules: no duplicate keys, bounded depth; errors start with the path."""
+    if not _json_depth_ok(text):
+        raise ValueError(f"{path}: {what} is nested more than {MAX_JSON_DEPTH} levels deep (a game needs at most "
+                         f"N + 3)")
+    try:
+        return json.loads(text, object_pairs_hook=_reject_duplicates)
+    except _DuplicateKey as exc:
+        raise ValueError(f"{path}: {what} gives the key {exc.key!r} twice (each field may appear once)") from None
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: unreadable JSON in {what} ({exc})") from exc
+    except RecursionError:
+        raise ValueError(f"{path}: {what} is nested too deeply to read") from None
+
+
 def _read_json(path: Path) -> dict[str, Any]:
     try:
-        text = path.read_text(encoding="utf-8")
+        size = path.stat().st_size
+        if size > MAX_JSON_BYTES:
+            raise ValueError(f"{path}: the file has {_human_bytes(size)}, over the {_human_bytes(MAX_JSON_BYTES)} "
+                             f"a .json game may have (are_ref.game_format.MAX_JSON_BYTES): save large games as .npz")
+        text = path.read_bytes().decode("utf-8")
     except OSError as exc:
         raise ValueError(f"{path}: cannot read the file ({exc})") from exc
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{path}: unreadable JSON ({exc})") from exc
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{path}: the file is not UTF-8 text (byte {exc.start}: {exc.reason}); game files are "
+                         f"UTF-8 JSON") from None
+    data = _loads(text, path, "the file")
     if not isinstance(data, dict):
         raise ValueError(f"{path}: the top level must be a JSON object with the game's fields, "
                          f"got {type(data).__name__}")
@@ -227,19 +344,26 @@ def _read_json(path: Path) -> dict[str, Any]:
 
 def _read_npz(path: Path) -> dict[str, Any]:
     try:
+        with open(path, "rb") as fh:  # an absent or unreadable file is an OSError, reported below
+            is_zip = zipfile.is_zipfile(fh)
+        if not is_zip:
+            raise ValueError(f"{path}: unreadable npz file: not a zip archive (an .npz game is a zip archive of "
+                             f".npy arrays)")
+        _check_npz_sizes(path)
         with np.load(path, allow_pickle=False) as npz:
             arrays = {key: npz[key] for key in npz.files}
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+    except (OSError, zipfile.BadZipFile, EOFError) as exc:
+        raise ValueError(f"{path}: unreadable npz file ({exc})") from exc
+    except ValueError as exc:
+        if str(exc).startswith(str(path)):
+            raise
         raise ValueError(f"{path}: unreadable npz file ({exc})") from exc
     if "meta" not in arrays:
         raise ValueError(f"{path}: missing field 'meta' (the JSON header of an .npz game)")
     meta_arr = arrays.pop("meta")
     if meta_arr.shape != () or meta_arr.dtype.kind != "U":
         raise ValueError(f"{path}: field 'meta' must be a 0-d string array holding JSON")
-    try:
-        meta = json.loads(str(meta_arr))
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{path}: field 'meta' is unreadable JSON ({exc})") from exc
+    meta = _loads(str(meta_arr), path, "field 'meta'")
     if not isinstance(meta, dict):
         raise ValueError(f"{path}: field 'meta' must hold a JSON object")
     data: dict[str, Any] = dict(meta)
@@ -264,3 +388,27 @@ def _read_npz(path: Path) -> dict[str, Any]:
         fields[key] = data[key]
     return fields
 
+
+
+def _check_npz_sizes(path: Path) -> None:
+    """Read the header of every ``.npy`` member and check its declared size before any array is allocated."""
+    with zipfile.ZipFile(path) as archive:
+        for member in archive.infolist():
+            if not member.filename.endswith(".npy"):
+                continue
+            field = member.filename[:-4]
+            with archive.open(member) as f:
+                try:
+                    version = np.lib.format.read_magic(f)
+                    if version == (1, 0):
+                        shape, _, dtype = np.lib.format.read_array_header_1_0(f)
+                    else:
+                        shape, _, dtype = np.lib.format.read_array_header_2_0(f)
+                except ValueError as exc:
+                    raise ValueError(
+                        f"{path}: member {member.filename!r} has an unreadable .npy header ({exc})"
+                    ) from exc
+            if dtype.hasobject:
+                raise ValueError(f"{path}: field {field!r} holds Python objects (pickled data), which a game file may "
+                                 f"not contain")
+            check_array_bytes(tuple(shape), f"{path}: field {field!r}", max(dtype.itemsize, 1))

@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from are_ref.game import Game
+from are_ref.game_format import check_array_bytes
 
 __all__ = [
     "BIASED_RPS_EQUILIBRIUM",
@@ -410,6 +411,8 @@ def random_game(
         raise ValueError(f"zero_sum: must be a bool, got {zero_sum!r}")
     if zero_sum and n != 2:
         raise ValueError(f"zero_sum: needs n_agents = 2 (R_2 = -R_1), got n_agents = {n}")
+    check_array_bytes((s, *counts, s), "transitions")  # before drawing: n_states = 10⁶ would ask for TiBs
+    check_array_bytes((n, s, *counts), "rewards")
     rng = np.random.default_rng(sd)
     rewards = rng.uniform(-scale, scale, size=(n, s, *counts))
     if zero_sum:
