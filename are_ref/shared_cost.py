@@ -486,8 +486,8 @@ def shared_cost_worst_case(
         const[off] = hi_s <= lo_s
     with np.errstate(divide="ignore"):
         kl_max = -np.log(m_star / mu0)
-    corner = ~const & (rad >= kl_max)
-    zero = ~const & ~corner & (rad <= 0.0)
+    zero = ~const & (rad <= 0.0)  # radius 0 first, as in kl_ball: U = {m} even when the argmin holds all but a
+    corner = ~const & ~zero & (rad >= kl_max)  # subnormal share of m (kl_max rounds to 0)
     inner = np.flatnonzero(~const & ~corner & ~zero)
     # normalised moments μ_l/μ_0 (row 0 = 1), l-major
     inv0 = 1.0 / mu0

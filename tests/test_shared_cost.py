@@ -296,3 +296,13 @@ def test_entropy_rows_near_the_corner_escalate_with_a_shared_base() -> None:
     # a warm start from these multipliers (some very large β) still agrees
     warm = shared_cost_worst_case(c, u, np.maximum(rho + kl_divergence(nu, u), 0.0), warm_multiplier=res.multiplier)
     np.testing.assert_allclose(warm.value, res.value, rtol=0, atol=1e-12 * np.ptp(c))
+
+
+def test_radius_zero_keeps_a_subnormal_nominal_entry() -> None:
+    """At radius 0 the set is {m}: the row is m bit for bit, also when the argmin holds all but a subnormal share
+    of m (there −log m* rounds to 0 and a corner test taken first would drop that share), as worst_case does."""
+    base = np.array([[1.0, 2.2e-308, 0.0], [0.5, 0.5, 0.0]])
+    c = np.array([0.0, 1.0, 2.0])
+    res = shared_cost_worst_case(c, base, np.zeros(2))
+    np.testing.assert_array_equal(res.kernel(), base)
+    np.testing.assert_array_equal(res.kernel()[0], worst_case(c, base[0], 0.0, "kl").p)
