@@ -38,13 +38,25 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from are_ref.entropy import kl_divergence
 
 __all__ = ["DIVERGENCE_RTOL", "KLBallSolution", "gibbs_tilt", "newton_moments", "solve_beta", "solve_kl_ball"]
 
 #: Relative accuracy of the divergence of the returned p against the radius: |D(p) − r| ≤ DIVERGENCE_RTOL·r.
+RADIUS_REACH = 745.0
+"""A radius past every KL ball's reach. For a base m on the float64 simplex, every p ∈ Δ(supp m) has
+KL(p ‖ m) ≤ −log min_{supp} m ≤ −log(5e-324) ≈ 744.44 (the smallest positive float64), so the ball of any radius
+r ≥ 745 is Δ(supp m) itself: capping r there leaves the set, and so every answer, unchanged, and keeps a radius
+such as 1e308 out of the arithmetic (it overflowed, and hung the stage solver's least squares)."""
+
+
+def reach_capped(r: ArrayLike) -> NDArray[np.float64]:
+    """min(r, :data:`RADIUS_REACH`): the same KL ball for every base (see there), with a radius the solvers can use."""
+    return np.minimum(np.asarray(r, dtype=np.float64), RADIUS_REACH)
+
+
 DIVERGENCE_RTOL = 1e-11
 
 _U_LO, _U_HI = -40.0, 40.0  # bracket on u = log β for costs scaled to [0, 1]

@@ -34,7 +34,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from are_ref.entropy import kl_divergence, shannon_entropy
-from are_ref.kl_ball import solve_kl_ball
+from are_ref.kl_ball import reach_capped, solve_kl_ball
 
 __all__ = [
     "FAMILIES",
@@ -202,10 +202,10 @@ class KLFamily(SetFamily):
     def kl_ball(self, nominal: ArrayLike, rho: ArrayLike) -> tuple[Array, Array]:
         nu = np.asarray(nominal, dtype=np.float64)
         r = np.broadcast_to(np.asarray(rho, dtype=np.float64), nu.shape[:-1])
-        return nu, np.array(r, dtype=np.float64)
+        return nu, reach_capped(r)  # a radius past the reach is Δ(supp ν) itself (kl_ball.RADIUS_REACH)
 
     def env_ball(self, rows: Array, rho: float) -> tuple[Array, Array]:
-        return rows, np.full(rows.shape[0], float(rho))
+        return rows, reach_capped(np.full(rows.shape[0], float(rho)))
 
     def cvxpy_constraints(self, p: Any, nominal: Array, rho: float) -> tuple[Any, list[Any]]:
         import cvxpy as cp
@@ -235,12 +235,12 @@ class EntropyFamily(SetFamily):
         u = np.full_like(nu, 1.0 / nu.shape[-1])
         # H(ν) − H(p) ≤ ρ ⇔ KL(p ‖ u) ≤ ρ + log n − H(ν) = ρ + KL(ν ‖ u); the KL form is exactly 0 at ν = u
         r = np.asarray(rho, dtype=np.float64) + kl_divergence(nu, u)
-        return u, np.maximum(r, 0.0)
+        return u, reach_capped(np.maximum(r, 0.0))  # past log n the set is the whole simplex
 
     def env_ball(self, rows: Array, rho: float) -> tuple[Array, Array]:
         # one uniform base shared by every row; the radii by a blocked log pass (see kl_to_uniform)
         S = rows.shape[-1]
-        return np.full(S, 1.0 / S), np.maximum(float(rho) + kl_to_uniform(rows), 0.0)
+        return np.full(S, 1.0 / S), reach_capped(np.maximum(float(rho) + kl_to_uniform(rows), 0.0))
 
     def cvxpy_constraints(self, p: Any, nominal: Array, rho: float) -> tuple[Any, list[Any]]:
         import cvxpy as cp
