@@ -42,9 +42,17 @@ from numpy.typing import ArrayLike, NDArray
 
 from are_ref.entropy import kl_divergence
 
-__all__ = ["DIVERGENCE_RTOL", "KLBallSolution", "gibbs_tilt", "newton_moments", "solve_beta", "solve_kl_ball"]
+__all__ = [
+    "DIVERGENCE_RTOL",
+    "RADIUS_REACH",
+    "KLBallSolution",
+    "gibbs_tilt",
+    "newton_moments",
+    "reach_capped",
+    "solve_beta",
+    "solve_kl_ball",
+]
 
-#: Relative accuracy of the divergence of the returned p against the radius: |D(p) − r| ≤ DIVERGENCE_RTOL·r.
 RADIUS_REACH = 745.0
 """A radius past every KL ball's reach. For a base m on the float64 simplex, every p ∈ Δ(supp m) has
 KL(p ‖ m) ≤ −log min_{supp} m ≤ −log(5e-324) ≈ 744.44 (the smallest positive float64), so the ball of any radius
@@ -57,6 +65,7 @@ def reach_capped(r: ArrayLike) -> NDArray[np.float64]:
     return np.minimum(np.asarray(r, dtype=np.float64), RADIUS_REACH)
 
 
+#: Relative accuracy of the divergence of the returned p against the radius: |D(p) − r| ≤ DIVERGENCE_RTOL·r.
 DIVERGENCE_RTOL = 1e-11
 
 _U_LO, _U_HI = -40.0, 40.0  # bracket on u = log β for costs scaled to [0, 1]
