@@ -12,7 +12,10 @@ the group with :func:`importlib.metadata.entry_points` and imports none of those
 between the packages point one way only (``docs/architecture.md``). A new entry point appears after the project
 is reinstalled (``pip install --no-deps -e .``).
 
-Every subcommand exits with 0 on success and 2 on bad input, printing one line that names the problem.
+Every subcommand follows the exit codes of :mod:`are_ref.cli_args` (``README.md``, "Errors and exit codes"): 0 done,
+1 not converged or diverged, 2 bad input (one line naming the problem), 3 a fault of the machine or the files, 130
+interrupted. :func:`main` runs each through :func:`are_ref.cli_args.run_command`, and makes every option of every
+subcommand once-only (:func:`are_ref.cli_args.strict`): an option given twice is refused, naming it.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from are_ref import games
+from are_ref.cli_args import EXIT_INTERRUPTED, check_output_dir, check_output_file, key_values, run_command, strict
 from are_ref.game import Game, load_game
 
 __all__ = ["main", "build_parser", "resolve_game", "parse_params", "COMMAND_GROUP"]
@@ -40,15 +44,10 @@ _PROJECT_PACKAGES = ("are_ref", "tabular", "deep", "proofs_check")
 
 def parse_params(items: Sequence[str] | None) -> dict[str, Any]:
     """Turn ``["k=v", ...]`` into keyword arguments; values are parsed as int, float, bool, JSON (lists such as
-    ``landmarks=[[0,0],[1,1]]``) or left as text."""
+    ``landmarks=[[0,0],[1,1]]``) or left as text. ValueError on an item without ``=``, an empty key or a key given
+    twice."""
     out: dict[str, Any] = {}
-    for item in items or []:
-        if "=" not in item:
-            raise ValueError(f"--param expects key=value, got {item!r}")
-        key, raw = item.split("=", 1)
-        key = key.strip()
-        if not key:
-            raise ValueError(f"--param has an empty key in {item!r}")
+    for key, raw in key_values(items, "--param"):  # a key given twice is refused, naming it
         value: Any = raw
         low = raw.lower()
         if low in ("true", "false"):
@@ -58,7 +57,7 @@ def parse_params(items: Sequence[str] | None) -> dict[str, Any]:
                 try:
                     value = cast(raw)
                     break
-                except ValueError:  # json.JSONDecodeError is a ValueError
+                except (ValueError, RecursionError):  # json.JSONDecodeError is a ValueError; nesting past the stack
                     continue
         out[key] = value
     return out
@@ -89,7 +88,10 @@ def _cmd_game(args: argparse.Namespace) -> int:
         return 0
     if args.game is None:
         raise ValueError("are-ref game: give a game file or built-in name (or --list)")
-    game = resolve_game(args.game, parse_params(args.param))
+    params = parse_params(args.param)
+    if args.save is not None:
+        check_output_file(args.save, "--save")
+    game = resolve_game(args.game, params)
     print(game.describe())
     if args.save:
         game.save(args.save)
@@ -100,7 +102,8 @@ def _cmd_game(args: argparse.Namespace) -> int:
 def _cmd_demo(args: argparse.Namespace) -> int:
     from are_ref.demo import run_demo
 
-    report = run_demo(Path(args.out), quick=args.quick)
+    out = check_output_dir(args.out, "--out")  # before computing: a file, an empty path, an unwritable folder
+    report = run_demo(out, quick=args.quick)
     print(f"\nreport written to {report}")
     return 0
 
@@ -140,7 +143,7 @@ def build_parser() -> argparse.ArgumentParser:
             note.set_defaults(func=_unavailable(missing))
         else:
             add(sub)
-    return parser
+    return strict(parser)
 
 
 def _unavailable(missing: str) -> Any:
@@ -151,14 +154,14 @@ def _unavailable(missing: str) -> Any:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    """Run the command line; return the exit code (:mod:`are_ref.cli_args`: 0, 1, 2, 3 or 130)."""
     try:
-        code = args.func(args)
-    except (ValueError, OSError) as err:
-        print(f"are-ref {args.command}: error: {err}", file=sys.stderr)
-        return 2
-    return int(code or 0)
+        parser = build_parser()
+        args = parser.parse_args(argv)
+    except KeyboardInterrupt:
+        print("\nare-ref: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    return run_command(args.command, args.func, args)
 
 
 if __name__ == "__main__":  # pragma: no cover

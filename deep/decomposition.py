@@ -34,6 +34,7 @@ import torch
 
 from are_ref.io import write_atomic
 from deep.buffer import ReplayBuffer
+from deep.common import mujoco_log_in
 from deep.config import RobustConfig
 from deep.dynamics import BehaviourModel, GaussianDynamics
 from deep.entropy_estimates import joint_entropy_mc, sample_log_probs
@@ -174,8 +175,17 @@ def _radar(report: DecompositionReport, path: Path) -> None:
     ax.set_title("Uncertainty decomposition (each axis min-max scaled over the settings)", fontsize=9)
     ax.legend(loc="lower right", fontsize=8, bbox_to_anchor=(1.25, -0.1))
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    _save_png(fig, path)
+
+
+def _save_png(fig: Any, path: Path) -> None:
+    """The figure as a PNG through the project's one writer (atomic; mode 0o666 & ~umask like every output)."""
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=120)
     plt.close(fig)
+    write_atomic(path, buf.getvalue())
 
 
 def _heatmap(report: DecompositionReport, levels: Sequence[str], path: Path) -> None:
@@ -199,8 +209,7 @@ def _heatmap(report: DecompositionReport, levels: Sequence[str], path: Path) -> 
                 ax.text(c, r, f"{g[r, c]:.2f}", ha="center", va="center", color="w", fontsize=8)
         fig.colorbar(im, ax=ax, shrink=0.8)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _save_png(fig, path)
 
 
 def run_decomposition(
@@ -219,7 +228,7 @@ def run_decomposition(
     device: str = "cpu",
     episode_length: int | None = None,
     discrete: bool | None = None,
-    progress: bool = False,
+    progress: bool | None = False,
     learner: MultiAgentLearner | None = None,
 ) -> DecompositionReport:
     """The analysis of the module docstring; returns the report and writes it to ``out``.
@@ -248,16 +257,17 @@ def run_decomposition(
         learner, _ = load_learner(policy, device=device)
     samples = learner.config.entropy_samples if isinstance(learner.config, RobustConfig) else 16
     rows = []
-    for e in levels:
-        for i in levels:
-            env_obj = make_env(env, rho_env=NOISE_LEVELS[e], rho_int=NOISE_LEVELS[i], seed=seed, discrete=discrete,
-                               episode_length=episode_length)
-            try:
-                buf = _collect(env_obj, learner, rollout_episodes, seed)
-            finally:
-                env_obj.close()
-            h_env, h_int, per = measure_entropies(learner, buf, fit_steps=fit_steps, seed=seed, samples=samples)
-            rows.append(DecompositionRow(e, i, h_env, h_int, per, len(buf)))
+    with mujoco_log_in(out):  # MuJoCo's warnings in the run folder, not the current one
+        for e in levels:
+            for i in levels:
+                env_obj = make_env(env, rho_env=NOISE_LEVELS[e], rho_int=NOISE_LEVELS[i], seed=seed,
+                                   discrete=discrete, episode_length=episode_length)
+                try:
+                    buf = _collect(env_obj, learner, rollout_episodes, seed)
+                finally:
+                    env_obj.close()
+                h_env, h_int, per = measure_entropies(learner, buf, fit_steps=fit_steps, seed=seed, samples=samples)
+                rows.append(DecompositionRow(e, i, h_env, h_int, per, len(buf)))
     files = {"json": out / "decomposition.json", "csv": out / "decomposition.csv", "radar": out / "radar.png",
              "heatmap": out / "heatmap.png"}
     report = DecompositionReport(tuple(rows), out, files, level)

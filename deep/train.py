@@ -18,13 +18,27 @@ Outputs, under ``out``::
     metrics.csv       one row per episode: episode, global_step, charts/*, losses/*, entropy/*, sets/*, eval/*
     tb/               the same scalars for TensorBoard (step = global_step), the hyperparameters as text
     checkpoint.pt     the latest checkpoint (atomic: temporary file + os.replace)
-    result.json       the final evaluation and the run's status (finished / diverged, with the message)
+    checkpoint.prev.pt  the one before it (kept so that a damaged checkpoint.pt has a fallback)
+    result.json       the final evaluation and the run's status (finished / diverged / interrupted / fault, with
+                      the message)
+    MUJOCO_LOG.TXT    MuJoCo's warnings, on MaMuJoCo tasks (here rather than in the current folder)
+
+Every file gets the mode ``0o666 & ~umask`` (:func:`are_ref.io.write_atomic`; TensorBoard's and MuJoCo's own files
+are plain ``open`` calls, which the umask rules alike).
 
 A checkpoint holds the learner (networks, optimisers, replay buffer, its generators and counters), the global
 Python/numpy/torch generator states, the metric rows and the episode count, so that ``resume=True`` continues
-exactly: N episodes straight and N/2 + resume + N/2 give identical metrics on CPU (tested). A NaN or inf in a loss
-or a parameter stops the run (:class:`deep.common.DivergenceError`, naming the network and the step); the last
-good checkpoint is left as it was.
+exactly: N episodes straight and N/2 + resume + N/2 give identical metrics on CPU (tested). It holds tensors and
+plain data only and is read with ``torch.load(weights_only=True)`` (:func:`deep.common.load_checkpoint`): a file
+carrying any other Python object is refused, not run. A damaged ``checkpoint.pt`` (empty, truncated, random bytes)
+is named and set aside as ``checkpoint.damaged.pt``, and the run resumes from ``checkpoint.prev.pt`` when that one
+is whole. The folder's location is not part of the run's configuration: a moved or copied run folder resumes.
+
+A NaN or inf in a loss or a parameter stops the run (:class:`deep.common.DivergenceError`, naming the network and
+the step); the last good checkpoint is left as it was. Ctrl-C stops it cleanly: ``result.json`` says
+"interrupted" and the KeyboardInterrupt carries a note naming the last checkpoint. A fault of the machine or the
+files (an OSError: a folder made read-only, a full disk) stops it too: ``result.json`` says "fault" when the folder
+still takes it, and the OSError carries a note saying what happened and what to do.
 """
 
 from __future__ import annotations
@@ -34,6 +48,8 @@ import dataclasses
 import io
 import json
 import math
+import os
+import sys
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -43,13 +59,18 @@ from typing import Any
 import numpy as np
 import torch
 
+from are_ref.cli_args import SEED_MAX, progress_bar
 from are_ref.io import write_atomic
 from are_ref.sets import validate_radius
 from deep.algorithms import ALGORITHMS, LEARNERS, make_learner
 from deep.common import (
+    CheckpointError,
     DivergenceError,
-    atomic_torch_save,
+    load_checkpoint,
+    mujoco_log_in,
+    previous_checkpoint,
     rng_state,
+    save_checkpoint,
     seed_everything,
     set_rng_state,
     versions,
@@ -62,7 +83,11 @@ from deep.learner import MultiAgentLearner
 __all__ = ["TrainConfig", "TrainResult", "evaluate", "load_learner", "make_learner_for", "run_episode", "train"]
 
 CHECKPOINT = "checkpoint.pt"
-_RESUMABLE_CHANGES = {"episodes", "resume", "progress", "tensorboard", "device", "threads"}
+#: Where a damaged ``checkpoint.pt`` is set aside when the run resumes from the previous one.
+DAMAGED_CHECKPOINT = "checkpoint.damaged.pt"
+#: What a resume may change; everything else must match the run's configuration. ``out`` is the folder's location,
+#: not part of the configuration: a moved or copied run folder resumes.
+RESUMABLE_CHANGES = frozenset({"episodes", "resume", "progress", "tensorboard", "device", "threads", "out"})
 
 
 @dataclass
@@ -109,12 +134,12 @@ class TrainConfig:
     """Steps per episode (default: the environment's, Table 2's 50)."""
     discrete: bool | None = None
     """MPE only: discrete actions."""
-    progress: bool = True
-    """Show a tqdm progress bar."""
+    progress: bool | None = None
+    """Show a tqdm progress bar: True always, False never, None (default) when stderr is a terminal."""
     tensorboard: bool = True
     """Write TensorBoard events under ``out/tb``."""
     threads: int | None = None
-    """torch.set_num_threads (None: leave torch's default)."""
+    """torch.set_num_threads, 1 or more (None: leave torch's default)."""
 
     def __post_init__(self) -> None:
         if self.algo not in ALGORITHMS:
@@ -137,8 +162,13 @@ class TrainConfig:
                 raise ValueError(f"{name} must be a positive integer, got {v!r}")
         if isinstance(self.eval_every, bool) or not isinstance(self.eval_every, int) or self.eval_every < 0:
             raise ValueError(f"eval_every must be an integer >= 0, got {self.eval_every!r}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int):
-            raise ValueError(f"seed must be an integer, got {self.seed!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or not 0 <= self.seed <= SEED_MAX:
+            raise ValueError(f"seed must be an integer in 0..{SEED_MAX}, got {self.seed!r}")
+        if self.threads is not None and (isinstance(self.threads, bool) or not isinstance(self.threads, int)
+                                         or self.threads < 1):
+            raise ValueError(f"threads must be a positive integer (or None: torch's default), got {self.threads!r}")
+        if not isinstance(self.out, str | os.PathLike) or not os.fspath(self.out).strip():
+            raise ValueError(f"out must name a folder, got {self.out!r}")
         if not isinstance(self.config, Mapping):
             raise ValueError(f"config must be a mapping of field -> value, got {self.config!r}")
         self.config = dict(self.config)
@@ -151,7 +181,7 @@ class TrainResult:
     Attributes
     ----------
     out : the output folder.
-    status : "finished" or "diverged".
+    status : "finished" or "diverged" (an interruption or a fault raises, after writing ``result.json``).
     message : the divergence message (None when finished).
     episodes : episodes completed (and checkpointed, when diverged: up to the last good checkpoint).
     steps : environment steps taken.
@@ -313,10 +343,8 @@ def load_learner(path: str | Path, device: str = "cpu") -> tuple[MultiAgentLearn
     """The learner of a run folder (or checkpoint file), and the run's config."""
     p = Path(path)
     ckpt_path = p / CHECKPOINT if p.is_dir() else p
-    if not ckpt_path.exists():
-        raise ValueError(f"{ckpt_path}: no checkpoint")
-    ckpt = torch.load(ckpt_path, map_location=device, weights_only=False)
-    cfg = TrainConfig(**{**ckpt["train_config"], "device": device})
+    ckpt, _ = read_checkpoint(ckpt_path, map_location=device)
+    cfg = TrainConfig(**{**ckpt["train_config"], "device": device, "out": str(ckpt_path.parent)})
     env = make_env_for(cfg, noise=None, seed=cfg.seed)
     try:
         learner = make_learner_for(cfg, env)
@@ -324,6 +352,44 @@ def load_learner(path: str | Path, device: str = "cpu") -> tuple[MultiAgentLearn
         env.close()
     learner.load_state_dict(ckpt["learner"])
     return learner, cfg
+
+
+def read_checkpoint(path: Path, *, map_location: Any = "cpu", set_aside: bool = False) -> tuple[dict[str, Any], Path]:
+    """The checkpoint at ``path``, or — when that file is damaged or missing — the previous one beside it
+    (:func:`deep.common.previous_checkpoint`), with a warning on stderr naming both; returns it and the file read.
+
+    ``set_aside``: move a damaged ``path`` to ``checkpoint.damaged.pt`` first (a resume does, so that its next
+    checkpoint does not make the damaged file the previous one). Raises ValueError (a
+    :class:`deep.common.CheckpointError` for a file refused or damaged with nothing to fall back on) naming the
+    file.
+    """
+    prev = previous_checkpoint(path)
+    try:
+        if not path.exists():
+            raise FileNotFoundError(path)
+        return load_checkpoint(path, map_location=map_location), path
+    except FileNotFoundError:
+        if not prev.exists():
+            raise ValueError(f"{path}: no checkpoint") from None
+        problem = f"{path} does not exist"
+    except CheckpointError as err:
+        if not err.damaged:
+            raise
+        if not prev.exists():
+            raise CheckpointError(path, f"{err.problem}; there is no previous checkpoint ({prev.name}) to fall "
+                                  "back on", damaged=True) from None
+        problem = str(err)
+    try:
+        ckpt = load_checkpoint(prev, map_location=map_location)
+    except CheckpointError as err:
+        raise ValueError(f"{problem}; the previous checkpoint cannot be used either: {err}") from None
+    note = ""
+    if set_aside and path.exists():
+        os.replace(path, path.with_name(DAMAGED_CHECKPOINT))
+        note = f" (the damaged file is kept as {DAMAGED_CHECKPOINT})"
+    print(f"warning: {problem}; using the previous checkpoint {prev} (episode {ckpt.get('episode')}){note}",
+          file=sys.stderr)
+    return ckpt, prev
 
 
 def _averaged(rounds: list[dict[str, float]]) -> dict[str, float]:
@@ -341,20 +407,28 @@ def train(cfg: TrainConfig) -> TrainResult:
     """Run (or resume) training as configured; see the module docstring for the outputs."""
     out = Path(cfg.out)
     ckpt_path = out / CHECKPOINT
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"out: {out} is a file, not a folder")
     if ckpt_path.exists() and not cfg.resume:
         raise ValueError(f"{out} already holds a run ({CHECKPOINT}); pass resume=True (--resume) or another out")
-    if cfg.resume and not ckpt_path.exists():
+    if cfg.resume and not ckpt_path.exists() and not previous_checkpoint(ckpt_path).exists():
         raise ValueError(f"resume: {ckpt_path} does not exist")
     if cfg.threads is not None:
         torch.set_num_threads(cfg.threads)
     seed_everything(cfg.seed)
-    env = make_env_for(cfg, noise=cfg.noise if cfg.train_noise else None, seed=cfg.seed)
-    eval_env = make_env_for(cfg, noise=cfg.noise, seed=cfg.seed + 1)
-    try:
-        return _train(cfg, out, ckpt_path, env, eval_env)
-    finally:
-        env.close()
-        eval_env.close()
+    out.mkdir(parents=True, exist_ok=True)
+    with mujoco_log_in(out):
+        env = make_env_for(cfg, noise=cfg.noise if cfg.train_noise else None, seed=cfg.seed)
+        try:
+            eval_env = make_env_for(cfg, noise=cfg.noise, seed=cfg.seed + 1)
+        except BaseException:
+            env.close()
+            raise
+        try:
+            return _train(cfg, out, ckpt_path, env, eval_env)
+        finally:
+            env.close()
+            eval_env.close()
 
 
 def _train(cfg: TrainConfig, out: Path, ckpt_path: Path, env: MultiAgentEnv, eval_env: MultiAgentEnv) -> TrainResult:
@@ -363,10 +437,10 @@ def _train(cfg: TrainConfig, out: Path, ckpt_path: Path, env: MultiAgentEnv, eva
     start = 0
     info: dict[str, Any]
     if cfg.resume:
-        ckpt = torch.load(ckpt_path, map_location=learner.device, weights_only=False)
+        ckpt, _ = read_checkpoint(ckpt_path, map_location=learner.device, set_aside=True)
         saved = ckpt["train_config"]
         mine = dataclasses.asdict(cfg)
-        changed = sorted(k for k in mine if k not in _RESUMABLE_CHANGES and _plain(mine[k]) != _plain(saved.get(k)))
+        changed = sorted(k for k in mine if k not in RESUMABLE_CHANGES and _plain(mine[k]) != _plain(saved.get(k)))
         if changed:
             raise ValueError(f"resume: the run in {out} was configured differently in {changed}")
         if cfg.episodes < ckpt["episode"]:
@@ -376,9 +450,11 @@ def _train(cfg: TrainConfig, out: Path, ckpt_path: Path, env: MultiAgentEnv, eva
         rows = list(ckpt["rows"])
         start = int(ckpt["episode"])
         info = json.loads((out / "config.json").read_text()) if (out / "config.json").exists() else {}
-        info.setdefault("resumes", []).append({"episode": start, "versions": versions()})
+        before = info.get("train", saved)
+        changes = {k: v for k, v in mine.items() if _plain(v) != _plain(before.get(k)) and k != "resume"}
+        info["train"] = mine  # the run as it now stands; "resumes" keeps what each resume changed
+        info.setdefault("resumes", []).append({"episode": start, "changes": changes, "versions": versions()})
     else:
-        out.mkdir(parents=True, exist_ok=True)
         info = {
             "train": dataclasses.asdict(cfg),
             "algorithm": {"name": cfg.algo, "class": type(learner).__name__,
@@ -398,18 +474,26 @@ def _train(cfg: TrainConfig, out: Path, ckpt_path: Path, env: MultiAgentEnv, eva
             table = "\n".join(f"|{k}|{v}|" for k, v in dataclasses.asdict(learner.config).items())
             writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + table)
 
+    saved_episode = start if cfg.resume else None
+
     def checkpoint(episode: int) -> None:
-        atomic_torch_save(
+        nonlocal saved_episode
+        save_checkpoint(
             {"train_config": dataclasses.asdict(cfg), "episode": episode, "learner": learner.state_dict(),
              "rng": rng_state(), "rows": rows},
             ckpt_path,
         )
+        saved_episode = episode
         _write_csv(rows, out / "metrics.csv")
 
-    from tqdm import tqdm
+    def last_checkpoint() -> str:
+        if saved_episode is None:
+            return "no checkpoint was written yet"
+        return (f"the last checkpoint is {ckpt_path} (episode {saved_episode}); continue with "
+                f"are-ref train --resume --out {out}")
 
-    bar = tqdm(range(start, cfg.episodes), initial=start, total=cfg.episodes, disable=not cfg.progress,
-               desc=f"{cfg.algo}/{cfg.env}", unit="ep", dynamic_ncols=True)
+    bar = progress_bar(range(start, cfg.episodes), enabled=cfg.progress, initial=start, total=cfg.episodes,
+                       desc=f"{cfg.algo}/{cfg.env}", unit="ep", dynamic_ncols=True)
     status, message = "finished", None
     done_episodes = start
     t_start, steps_start = time.perf_counter(), learner.steps
@@ -438,8 +522,22 @@ def _train(cfg: TrainConfig, out: Path, ckpt_path: Path, env: MultiAgentEnv, eva
                 checkpoint(done_episodes)
     except DivergenceError as err:
         status, message = "diverged", f"{err} (training stopped; the last good checkpoint is kept)"
-        done_episodes = int(torch.load(ckpt_path, weights_only=False)["episode"]) if ckpt_path.exists() else 0
+        done_episodes = saved_episode or 0
         rows = rows[:done_episodes]
+    except KeyboardInterrupt as err:
+        bar.close()
+        _stop_record(out, "interrupted", f"interrupted at episode {done_episodes}", done_episodes, learner.steps)
+        err.add_note(last_checkpoint())
+        raise
+    except OSError as err:
+        bar.close()
+        written = _stop_record(out, "fault", f"{err}", done_episodes, learner.steps)
+        err.add_note(last_checkpoint())
+        err.add_note(f"{out / 'result.json'} records the fault" if written is None
+                     else f"{out / 'result.json'} could not be written either ({written})")
+        err.add_note(f"a fault of the machine or the files, not of the input: make {out} writable (permissions, "
+                     "free space), then continue with --resume")
+        raise
     finally:
         bar.close()
         if writer is not None:
@@ -451,6 +549,17 @@ def _train(cfg: TrainConfig, out: Path, ckpt_path: Path, env: MultiAgentEnv, eva
               "final_eval": final}
     write_atomic(out / "result.json", json.dumps(result, indent=2, default=_json_default))
     return TrainResult(out, status, message, done_episodes, learner.steps, rows, final)
+
+
+def _stop_record(out: Path, status: str, message: str, episodes: int, steps: int) -> str | None:
+    """Write ``result.json`` for a run stopped by an interruption or a fault; returns None when written, else why
+    not (the folder may be the fault)."""
+    try:
+        write_atomic(out / "result.json", json.dumps({"status": status, "message": message, "episodes": episodes,
+                                                      "steps": steps, "final_eval": {}}, indent=2))
+    except OSError as err:
+        return str(err)
+    return None
 
 
 def _plain(v: Any) -> Any:
