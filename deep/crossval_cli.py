@@ -10,6 +10,10 @@ and the tabular reference — and writes ``DIR/report.md`` with learning curves 
 exploitability and agent 0's robust value along training, the tabular ARE value as a horizontal line), the learned
 policies as ``DIR/policies/*.npz`` (``agent_0``, … of shape (S, A_i)), and with ``--json`` one record per row with
 exactly the keys of :class:`deep.crossval.CrossvalRecord`. Every file is written atomically.
+
+Exit codes (:mod:`are_ref.cli_args`): 0 every check of ARE-AC passed, 1 one failed, 2 bad input (including an
+``--out`` or ``--json`` that cannot be written: checked before the suite runs), 3 a fault of the machine or the
+files, 130 interrupted. The progress bar is drawn only when stderr is a terminal.
 """
 
 from __future__ import annotations
@@ -19,6 +23,8 @@ import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
+
+from are_ref.cli_args import check_output_dir, check_output_file, guarded, seed, strict
 
 __all__ = ["QUICK_GAMES", "add_crossval_parser", "format_table", "run_crossval_cmd", "write_report"]
 
@@ -42,10 +48,11 @@ def add_crossval_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="small budgets (about a minute on 2 cores)")
     p.add_argument("--out", default="runs/crossval", help="output folder (report, curves, policies)")
     p.add_argument("--json", default=None, help="write the records as JSON to this path")
-    p.add_argument("--seed", type=int, default=0, help="seed of the tables and of the learners")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--seed", type=seed, default=0, help="seed of the tables and of the learners (0..2**32-1)")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress bar (by default one is drawn when stderr is a terminal)")
     p.set_defaults(func=run_crossval_cmd)
-    return p
+    return strict(p)
 
 
 def _frac(v: float, span: float) -> str:
@@ -136,6 +143,7 @@ def write_report(entries: Sequence[Any], out: Path) -> Path:
     return write_atomic(out / "report.md", "\n".join(lines) + "\n")
 
 
+@guarded("crossval")
 def run_crossval_cmd(args: argparse.Namespace) -> int:
     """Run the suite as the arguments say; print the table; write the report (and the JSON). Returns 0, or 1 when
     a check of ARE-AC fails its tolerance (checks 1–2 everywhere; check 3 on :data:`deep.crossval.E2E_GAMES`
@@ -150,14 +158,12 @@ def run_crossval_cmd(args: argparse.Namespace) -> int:
     games = tuple(args.games) if args.games else (QUICK_GAMES if quick else DEFAULT_GAMES)
     families = tuple(args.family) if args.family else (SUITE_FAMILIES[:1] if quick else SUITE_FAMILIES)
     learners = tuple(args.learners) if args.learners else (("are_ac", "maddpg") if quick else LEARNERS)
-    out = Path(args.out)
+    out = check_output_dir(args.out, "--out")  # before the suite runs, not after
+    if args.json:
+        check_output_file(args.json, "--json")
     entries: list[Any] = []
-    try:
-        records = run_crossval(games=games, families=families, learners=learners, quick=quick, out_dir=out,
-                               seed=args.seed, progress=not args.no_progress, entries=entries)
-    except ValueError as err:
-        print(f"are-ref crossval: error: {err}")
-        return 2
+    records = run_crossval(games=games, families=families, learners=learners, quick=quick, out_dir=out,
+                           seed=args.seed, progress=False if args.no_progress else None, entries=entries)
     print(format_table(entries))
     report = write_report(entries, out)
     print(f"report: {report}")

@@ -2,17 +2,19 @@
 
 ``are_ref.cli`` adds it through the entry-point group ``are_ref.commands``
 (``check = "proofs_check.cli:add_check_parser"`` in ``pyproject.toml``); ``run_check(args)`` returns the exit
-status: 0 when the audit ran (whatever the verdicts), 1 when a check raised (recorded as inconclusive), 2 on bad
-input (an unknown claim id, a bad ``--json`` path), with one line naming the problem.
+status (:mod:`are_ref.cli_args`): 0 when the audit ran (whatever the verdicts), 1 when a check raised (recorded as
+inconclusive), 2 on bad input (an unknown claim id, a ``--json`` or ``--out`` path that cannot be written — checked
+before the audit runs —, an option given twice), with one line naming the problem, 3 a fault of the machine or the
+files, 130 interrupted.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import sys
-from pathlib import Path
 from typing import Any
+
+from are_ref.cli_args import check_output_dir, check_output_file, guarded, seed, strict
 
 __all__ = ["add_check_parser", "run_check", "parse_claims"]
 
@@ -63,26 +65,23 @@ def add_check_parser(subparsers: Any) -> argparse.ArgumentParser:
         default="runs/audit",
         help="folder for audit.md, the plots, records/ and counterexamples/ (default: runs/audit)",
     )
-    p.add_argument("--seed", type=int, default=0, help="random seed (default: 0); runs are reproducible")
+    p.add_argument("--seed", type=seed, default=0,
+                   help="random seed, 0..2**32-1 (default: 0); runs are reproducible")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run_check)
-    return p
+    return strict(p)
 
 
+@guarded("check")
 def run_check(args: argparse.Namespace) -> int:
     """Run the audit for parsed ``args``; print the verdict table; return the exit status."""
     from proofs_check.report import format_table, run_audit
 
-    try:
-        claims = parse_claims(args.claims)
-        if args.seed < 0:
-            raise ValueError(f"--seed must be a non-negative integer, got {args.seed}")
-        json_path = Path(args.json) if args.json else None
-        if json_path is not None and json_path.exists() and json_path.is_dir():
-            raise ValueError(f"--json {args.json}: is a folder, give a file path")
-    except ValueError as exc:
-        print(f"are-ref check: {exc}", file=sys.stderr)
-        return 2
+    claims = parse_claims(args.claims)
+    if args.seed < 0:
+        raise ValueError(f"--seed must be a non-negative integer, got {args.seed}")
+    json_path = check_output_file(args.json, "--json") if args.json is not None else None
+    check_output_dir(args.out, "--out")
     report = run_audit(
         claims,
         quick=args.quick,

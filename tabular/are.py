@@ -391,7 +391,10 @@ def _homotopy(game: Game, spec: UncertaintySpec, tol: float, max_iter: int, prog
     step, step_max, step_min = 1.0, 4.0, 1e-6
     message = "Logit homotopy"
     tried: set[tuple] = set()
-    bar = tqdm(total=None, desc="homotopy", disable=not progress)
+    # the bar's total is the path in log tau, from tau = 10 to the stop at 1e-7, in percent (the path may turn
+    # back; the bar shows the furthest point reached)
+    mu_start, mu_stop = mu, math.log(1e-7)
+    bar = tqdm(total=100, desc="homotopy (% of the path in log tau)", unit="%", disable=not progress)
     tau = math.exp(mu)
     while total_its < max_iter:
         wp = w + step * t_dir
@@ -407,7 +410,9 @@ def _homotopy(game: Game, spec: UncertaintySpec, tol: float, max_iter: int, prog
                 message = "Logit homotopy: the continuation stalled"
                 break
             continue
-        bar.update(1)
+        reached = min(100, int(100.0 * (mu_start - wn[-1]) / (mu_start - mu_stop)))
+        if reached > bar.n:
+            bar.update(reached - bar.n)
         Fn = H(wn)
         Jn = _fd_jacobian(H, wn, Fn, 1e-7)
         total_its += 1

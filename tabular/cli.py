@@ -5,8 +5,10 @@ entry-point group ``are_ref.commands`` (``solve = "tabular.cli:add_solve_parser"
 
     add_solve_parser(subparsers)   # then args.func(args) runs run_solve
 
-Exit codes: 0 converged (certified ARE within ``--tol``), 1 solved but not converged (the certificate is printed all
-the same), 2 bad input (game file, builtin parameters or specification), with a one-line message.
+Exit codes (:mod:`are_ref.cli_args`): 0 converged (certified ARE within ``--tol``), 1 solved but not converged (the
+certificate is printed all the same), 2 bad input (game file, builtin parameters, specification, an option given
+twice, a ``--json`` path that cannot be written — checked before solving), with a one-line message, 3 a fault of
+the machine or the files, 130 interrupted (Ctrl-C).
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from are_ref import games
+from are_ref.cli_args import check_output_file, guarded, seed, strict
 from are_ref.game import Game
 from are_ref.io import write_atomic
 from are_ref.spec import FAMILIES, STRUCTURES, UncertaintySpec
@@ -69,15 +72,15 @@ def add_solve_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--method", choices=METHODS, default="auto", help="solver (default auto)")
     p.add_argument("--tol", type=float, default=1e-6, help="exploitability tolerance (default 1e-6)")
     p.add_argument("--max-iter", type=int, default=500, help="iteration budget of the method (default 500)")
-    p.add_argument("--seed", type=int, default=0,
-                   help="the homotopy's prior: 0 uniform (default), k > 0 a seeded random prior")
+    p.add_argument("--seed", type=seed, default=0,
+                   help="the homotopy's prior: 0 uniform (default), k in 1..2**32-1 a seeded random prior")
     p.add_argument("--json", metavar="OUT.json", default=None, help="also write the result as JSON")
     bar = p.add_mutually_exclusive_group()
     bar.add_argument("--progress", dest="progress", action="store_true", default=None,
                      help="show a progress bar (default: when stderr is a terminal)")
     bar.add_argument("--no-progress", dest="progress", action="store_false", help="never show a progress bar")
     p.set_defaults(func=run_solve)
-    return p
+    return strict(p)
 
 
 def _load(spec_text: str, params: list[str]) -> Game:
@@ -140,26 +143,21 @@ def _to_json(game: Game, spec: UncertaintySpec, result: AREResult) -> dict[str, 
     }
 
 
+@guarded("solve")
 def run_solve(args: argparse.Namespace) -> int:
-    """Run ``are-ref solve`` for parsed ``args``; returns the exit code (0, 1 or 2: module docstring)."""
-    try:
-        game = _load(args.game, list(args.param))
-        spec = UncertaintySpec(family=args.family, rho_int=args.rho_int, rho_env=args.rho_env,
-                               structure=args.structure, perturb_own=bool(args.perturb_own))
-        progress = sys.stderr.isatty() if args.progress is None else bool(args.progress)
-        result = solve_are(game, spec, method=args.method, tol=args.tol, max_iter=args.max_iter,
-                           progress=progress, seed=args.seed)
-    except ValueError as exc:
-        print(f"are-ref solve: error: {' '.join(str(exc).split())}", file=sys.stderr)
-        return 2
+    """Run ``are-ref solve`` for parsed ``args``; returns the exit code (module docstring)."""
+    if args.json is not None:
+        check_output_file(args.json, "--json")  # before solving, not after
+    game = _load(args.game, list(args.param))
+    spec = UncertaintySpec(family=args.family, rho_int=args.rho_int, rho_env=args.rho_env,
+                           structure=args.structure, perturb_own=bool(args.perturb_own))
+    progress = sys.stderr.isatty() if args.progress is None else bool(args.progress)
+    result = solve_are(game, spec, method=args.method, tol=args.tol, max_iter=args.max_iter,
+                       progress=progress, seed=args.seed)
     print(f"game: {game.name or args.game}   spec: {spec.label()}   method: {result.method}   "
           f"iterations: {result.iterations}")
     print(_table(game, result))
     print(_certificate(game, result, args.tol))
     if args.json:
-        try:
-            write_atomic(args.json, json.dumps(_to_json(game, spec, result), indent=1) + "\n")
-        except OSError as exc:
-            print(f"are-ref solve: error: cannot write {args.json}: {exc}", file=sys.stderr)
-            return 2
+        write_atomic(args.json, json.dumps(_to_json(game, spec, result), indent=1) + "\n")
     return 0 if result.converged else 1

@@ -100,14 +100,15 @@ def run_crossval(
     out_dir: str | Path = "runs/crossval",
     seed: int = 0,
     *,
-    progress: bool = False,
+    progress: bool | None = False,
     entries: list[SuiteEntry] | None = None,
 ) -> list[CrossvalRecord]:
     """Run the suite: for every (game, family, learner), checks 1–2 (robust learners, ρ = :data:`RHO`, the game's
     own γ) and check 3 (γ = :data:`E2E_GAMMA`, ρ = :data:`E2E_RHO`, :data:`E2E_EPISODES` episodes), the learned
     policy saved under ``out_dir``. ``quick`` shrinks the budgets (``make demo``). ``entries``, if given, receives
-    the full :class:`SuiteEntry` of each record (for the report)."""
-    from tqdm import tqdm
+    the full :class:`SuiteEntry` of each record (for the report). ``progress``: a bar on stderr — True always,
+    False never, None when stderr is a terminal (:func:`are_ref.cli_args.progress_bar`)."""
+    from are_ref.cli_args import progress_bar
 
     for lr in learners:
         if lr not in LEARNERS:
@@ -117,7 +118,7 @@ def run_crossval(
     jobs = [(g, f, lr) for g in games for f in families for lr in learners]
     records: list[CrossvalRecord] = []
     rng = np.random.default_rng(seed)
-    bar = tqdm(jobs, disable=not progress, desc="crossval", unit="run", dynamic_ncols=True)
+    bar = progress_bar(jobs, enabled=progress, desc="crossval", unit="run", dynamic_ncols=True)
     refs: dict[tuple[str, str, str], float] = {}
     for gname, family, lname in bar:
         bar.set_postfix(game=gname, family=family, learner=lname)
