@@ -50,12 +50,13 @@ import numpy as np
 import torch
 from torch import nn
 
+from are_ref.spec import UncertaintySpec
 from are_ref.worst_case import worst_case
 from deep.adversary import gaussian_shift_kl, torch_family
 from deep.config import RobustConfig
 from deep.envs.base import EnvSpec
 from deep.learner import MultiAgentLearner
-from deep.records import NominalPlay, TensorBatch
+from deep.records import NominalPlay, RolloutPerturbation, TensorBatch
 
 __all__ = ["AREAC", "AREACConfig", "EOM", "GUM", "IOM", "VARIANTS"]
 
@@ -64,12 +65,20 @@ __all__ = ["AREAC", "AREACConfig", "EOM", "GUM", "IOM", "VARIANTS"]
 class AREACConfig(RobustConfig):
     """ARE-AC: the robust fields plus the switches that make the ablations."""
 
+    structure: str = "sequential"
+    """How the two sources combine (``are_ref.spec.UncertaintySpec.structure``, ``docs/formulation.md``):
+    "sequential" (the paper's hierarchy, Eq. 9–10: the interaction adversary picks q* against agent i's *nominal*
+    value Q_nom(s, a) = R + γ E_{s'∼P} V̲(s'), learned by a nominal critic on the unperturbed next states; the
+    environment adversary then responds per executed joint action against the robust critic) or "rectangular"
+    (both at their worst independently, against the robust critic: the paper's U_G). With one source off the two
+    coincide (no nominal critic is built)."""
     interaction: bool = True
     """Interaction source on (EOM switches it off)."""
     environment: bool = True
     """Environment source on (IOM switches it off)."""
     joint_adversary: bool = False
-    """GUM: one adversary outputs both perturbations jointly (no hierarchy, no conditioning)."""
+    """GUM: one adversary outputs both perturbations jointly, one summed loss against the robust critic: the
+    max-of-both over the ``rectangular`` set (needs ``structure="rectangular"``, no conditioning)."""
     condition_on_delta: bool = True
     """Feed δ_ω to the environment adversary (Alg. 1 line 8: P_ξ(· | s, δ))."""
     adversary_solver: str = "learned"
@@ -90,12 +99,17 @@ class AREACConfig(RobustConfig):
             raise ValueError("ARE-AC needs at least one uncertainty source (interaction or environment)")
         if self.joint_adversary and self.condition_on_delta:
             raise ValueError("the joint adversary (GUM) is not conditioned on δ: set condition_on_delta=False")
+        if self.structure not in ("sequential", "rectangular"):
+            raise ValueError(f"structure must be 'sequential' or 'rectangular' (the deep learners do not train "
+                             f"'pooled'), got {self.structure!r}")
+        if self.joint_adversary and self.structure != "rectangular":
+            raise ValueError("the joint (GUM) adversary maximises both sources at once: structure='rectangular'")
         _positive_or_zero("score_penalty", self.score_penalty)
 
 
 VARIANTS: dict[str, dict[str, Any]] = {
     "are_ac": {},
-    "gum": {"joint_adversary": True, "condition_on_delta": False},
+    "gum": {"joint_adversary": True, "condition_on_delta": False, "structure": "rectangular"},
     "eom": {"interaction": False},
     "iom": {"environment": False},
 }
@@ -121,10 +135,15 @@ class AREAC(MultiAgentLearner):
     def _build_extra(self) -> None:
         cfg = self.config
         assert isinstance(cfg, AREACConfig)
-        self.family = cfg.family
-        self.rho_int = cfg.rho_int if cfg.interaction else None
-        self.rho_env = cfg.rho_env if cfg.environment else None
+        self.uncertainty = UncertaintySpec(family=cfg.family, rho_int=cfg.rho_int if cfg.interaction else None,
+                                           rho_env=cfg.rho_env if cfg.environment else None,
+                                           structure=cfg.structure)  # type: ignore[arg-type]
+        self.family = self.uncertainty.family
+        self.rho_int, self.rho_env = self.uncertainty.rho_int, self.uncertainty.rho_env
         self.exact = cfg.adversary_solver == "exact"
+        # the hierarchy is only a hierarchy with both sources on (otherwise the structures coincide)
+        self.hierarchical = (self.uncertainty.structure == "sequential" and self.uncertainty.interaction_on
+                             and self.uncertainty.environment_on)
         if self.exact and not self.finite:
             raise ValueError("adversary_solver='exact' needs a finite game (tabular:*)")
         if not self.discrete and not torch_family(cfg.family).anchored:
@@ -134,7 +153,17 @@ class AREAC(MultiAgentLearner):
         conditioned = cfg.condition_on_delta and cfg.interaction and cfg.environment and not cfg.joint_adversary
         self.build_robust_parts(int_dim=int_dim, env_dim=env_dim, joint=cfg.joint_adversary,
                                 condition_dim=self.delta_dim if conditioned and not self.exact else 0,
-                                dynamics=True, behaviour=True)
+                                dynamics=True, behaviour=True, nominal_critic=self.hierarchical)
+
+    def interaction_critic(self, critic: nn.Module) -> nn.Module:
+        """The critic the interaction adversary answers when ``critic`` is the robust one: the nominal critic
+        (sequential, Eq. 9–10) or ``critic`` itself (rectangular); targets map to targets."""
+        if not self.hierarchical or self.nominal_critic is None:
+            return critic
+        if critic in (self.critic_target, self.adv_critic_target):
+            assert self.nominal_critic_target is not None
+            return self.nominal_critic_target
+        return self.nominal_critic
 
     @property
     def interaction_on(self) -> bool:
@@ -184,7 +213,7 @@ class AREAC(MultiAgentLearner):
         (default: the online critic)."""
         if self.exact and self.interaction_on:
             assert play.log_nominal is not None
-            log_q = self._exact_interaction(x, play, self.critic if critic is None else critic)
+            log_q = self._exact_interaction(x, play, self.interaction_critic(self.critic if critic is None else critic))
             valid = self._oth_valid.unsqueeze(1)
             return log_q, torch.where(valid, log_q.exp() - play.log_nominal.exp(), torch.zeros_like(log_q))
         return super().interaction_perturbation(x, play, obs)
@@ -197,15 +226,16 @@ class AREAC(MultiAgentLearner):
         delta_t: torch.Tensor,
         env_actions: list[Any],
         transition_row: Callable[[list[Any]], np.ndarray] | None,
-    ) -> tuple[np.ndarray | None, np.ndarray | None]:
+        rng: np.random.Generator,
+    ) -> RolloutPerturbation:
         if not self.exact:
-            return super()._rollout_environment(k, state_t, flat, delta_t, env_actions, transition_row)
+            return super()._rollout_environment(k, state_t, flat, delta_t, env_actions, transition_row, rng)
         if transition_row is None:
             raise ValueError("act: the environment adversary of a finite game needs transition_row")
         v = self.state_values(self.critic, self.actor)
         row = torch.as_tensor(np.asarray(transition_row(env_actions), dtype=np.float64), device=self.device)
         p = self._exact_environment(v, row.unsqueeze(0))[k, 0].double().cpu().numpy()
-        return p / p.sum(), None
+        return RolloutPerturbation(row=p / p.sum())
 
     # ------------------------------------------------------------------------------------------------------------
     # the robust target
@@ -281,6 +311,32 @@ class AREAC(MultiAgentLearner):
                     values.append(self.q_values(critic, s_next, pert))
         return [batch.rewards + self.config.gamma * batch.not_done * v for v in values]
 
+    @torch.no_grad()
+    def nominal_target(self, batch: TensorBatch) -> torch.Tensor:
+        """y_nom,i = r_i + γ (1 − d) V̲'_i(s') (N, B): the nominal critic's target, Q_nom(s, a) = R + γ E_{s'∼P} V̲(s')
+        of the ``sequential`` structure, with V̲' the robust value (target critic and actors, nature's interaction
+        perturbation) at the *unperturbed* next state: the stored row's expectation on finite games, the state the
+        simulator reached before the environment adversary's push elsewhere."""
+        if self.finite:
+            v = self.state_values(self.critic_target, self.actor_target)
+            nxt = (batch.row.unsqueeze(0) * v.unsqueeze(1)).sum(dim=-1)
+        else:
+            s = batch.next_state if batch.nominal_next is None else batch.nominal_next
+            obs = batch.next_obs if batch.nominal_next_obs is None else batch.nominal_next_obs
+            nxt = self.value_at(self.critic_target, s.unsqueeze(0).expand(self.n, *s.shape), obs)
+        return batch.rewards + self.config.gamma * batch.not_done * nxt
+
+    @torch.no_grad()
+    def value_at(self, critic: nn.Module, x: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
+        """V̲_i(x) (N, B) at continuous states x (N, B, S) with observations obs (N, B, obs_max): the target actors'
+        play under nature's interaction perturbation, valued by ``critic``."""
+        play = self.nominal_play(self.actor_target, obs)
+        pert, _ = self.interaction_perturbation(x, play, obs)
+        if self.discrete:
+            assert play.logp is not None
+            return self.discrete_value(critic, x, play.logp, pert)[0]
+        return self.q_values(critic, x, pert)
+
     # ------------------------------------------------------------------------------------------------------------
     # the update round (Alg. 1 lines 16–21)
 
@@ -301,6 +357,7 @@ class AREAC(MultiAgentLearner):
         assert self.nature is not None
         nature = self.nature
         crit = self.adv_critic
+        int_crit = self.interaction_critic(crit)  # sequential: the nominal critic (Eq. 9–10)
         n = self.n
         xs = batch.state.unsqueeze(0).expand(n, *batch.state.shape)
         out: dict[str, float] = {}
@@ -313,7 +370,7 @@ class AREAC(MultiAgentLearner):
             if self.discrete:
                 assert play.logp is not None and play.log_nominal is not None
                 log_q, delta = self.interaction_perturbation(xs, play, batch.obs)
-                surrogate = self.discrete_value(crit, xs, play.logp, log_q)[1]
+                surrogate = self.discrete_value(int_crit, xs, play.logp, log_q)[1]
                 if cfg.score_penalty > 0:
                     scores = nature.interaction(xs, play.flat.unsqueeze(0).expand(n, *play.flat.shape))
                     surrogate = surrogate + cfg.score_penalty * _centred_square(scores, self._oth_valid.unsqueeze(1))
@@ -321,11 +378,11 @@ class AREAC(MultiAgentLearner):
                 divergence = _categorical_kl(log_q.detach(), play.log_nominal)
             else:
                 joint, delta = self.interaction_perturbation(xs, play, batch.obs)
-                crit.requires_grad_(False)
+                int_crit.requires_grad_(False)
                 try:
-                    per = self.q_values(crit, batch.state, joint).mean(dim=1)
+                    per = self.q_values(int_crit, batch.state, joint).mean(dim=1)
                 finally:
-                    crit.requires_grad_(True)
+                    int_crit.requires_grad_(True)
                 divergence = gaussian_shift_kl(delta.detach(), self.interaction_sigma(batch.obs))
             if torch_family(self.family).anchored:  # KL(q ‖ ν) ≤ ρ is the set
                 assert self.rho_int is not None
@@ -364,6 +421,10 @@ class AREAC(MultiAgentLearner):
                         joint, _ = self.interaction_perturbation(s_next, nxt_play, batch.next_obs)
                         nxt = self.q_values(crit, s_next, joint)
                     per = (batch.not_done * nxt).mean(dim=1)
+                    if self.spec.noise_dim > 0:  # the physical head, trained where it acts (Eq. 19)
+                        push, stats = self.physical_push_loss(raw, batch, lambda x, o: self.value_at(crit, x, o))
+                        per = per + push
+                        out.update(stats)
             finally:
                 crit.requires_grad_(True)
             if torch_family(self.family).anchored:  # KL(q ‖ ν) ≤ ρ is the set
@@ -430,9 +491,13 @@ class AREAC(MultiAgentLearner):
         separate = self.adv_critic is not self.critic
         targets = [self.critic_target, self.adv_critic_target] if separate else [self.critic_target]
         ys = self.robust_targets(batch, targets, self.actor_target)
+        y_nom = self.nominal_target(batch) if self.nominal_critic is not None else None
         metrics = self.critic_step("critic", self.critic, ys[0], batch)
         if separate:
             metrics |= self.critic_step("adv_critic", self.adv_critic, ys[1], batch)
+        if self.nominal_critic is not None:
+            assert y_nom is not None
+            metrics |= self.critic_step("nominal_critic", self.nominal_critic, y_nom, batch)
         joint = self._others_against_nature(batch)
         if self.discrete:
             metrics |= self.discrete_actor_step(batch, joint)

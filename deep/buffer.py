@@ -9,7 +9,7 @@ field          shape (per transition)  meaning
 obs            (N, obs_max)            o_i^t, zero-padded
 state          (state_dim,)            s^t (the critics' and the dynamics model's input)
 actions        (N, act_max)            executed a_i: one-hot (discrete) or the continuous action, zero-padded
-behaviour      (N,)                    probability the behaviour policy gave the executed a_i (discrete; else 1):
+behaviour      (N,)                    probability the behaviour policy gave the intended a_i (discrete; else 1):
                                        (π_i + δ_i)(a_i) of Eq. 17, the denominator of its ratio
 delta          (delta_dim,)            the interaction perturbation applied at s^t (δ_ω, Alg. 1 line 12; 0 if none)
 rewards        (N,)                    R_i^t
@@ -17,7 +17,19 @@ next_obs       (N, obs_max)            o_i^{t+1}
 next_state     (state_dim,)            s^{t+1}
 terminated     ()                      1.0 if the task ended at t+1 (no bootstrap), else 0.0
 row            (row_dim,)              finite games: the nominal row P(· | s^t, a) (P_ξ's centre); else empty
+intended       (N,)                    discrete: the intended own action index of each agent (the one its
+                                       behaviour policy drew; ``NoisyEnv`` may have executed another), else 0
+nominal_next   (state_dim,)            s^{t+1} before the environment adversary's push (the nominal environment's
+                                       next state, for Q_nom of the ``sequential`` structure); = next_state if none
+nominal_next_obs (N, obs_max)          the observations of that state; = next_obs if none
+push           (push_dim,)             the Gaussian sample u of the active nature's physical head (its push is the
+                                       ball map of u; Eq. 19's score-function gradient reads u); 0 if none
+push_mean      (push_dim,)             the mean of that Gaussian at rollout time (importance ratio); 0 if none
+push_agent     ()                      which agent's nature pushed (k of Alg. 1 line 11), −1 if none
 ============== ====================== ===========================================================================
+
+The last six fields are optional in :meth:`ReplayBuffer.add` (defaults: the executed one-hot's index,
+``next_state``, no push); a buffer built with ``push_dim=0`` keeps no pushes (the fields given are dropped).
 
 The buffer owns no generator: :meth:`ReplayBuffer.sample` takes the learner's ``numpy.random.Generator`` so that
 the learner's checkpoint holds every source of randomness. :meth:`state_dict` stores the filled part only.
@@ -32,7 +44,10 @@ import numpy as np
 
 __all__ = ["Batch", "ReplayBuffer"]
 
-_FIELDS = ("obs", "state", "actions", "behaviour", "delta", "rewards", "next_obs", "next_state", "terminated", "row")
+_REQUIRED = ("obs", "state", "actions", "behaviour", "delta", "rewards", "next_obs", "next_state", "terminated",
+             "row")
+_OPTIONAL = ("intended", "nominal_next", "nominal_next_obs", "push", "push_mean", "push_agent")
+_FIELDS = _REQUIRED + _OPTIONAL
 
 
 @dataclass(frozen=True)
@@ -49,6 +64,12 @@ class Batch:
     next_state: np.ndarray
     terminated: np.ndarray
     row: np.ndarray
+    intended: np.ndarray
+    nominal_next: np.ndarray
+    nominal_next_obs: np.ndarray
+    push: np.ndarray
+    push_mean: np.ndarray
+    push_agent: np.ndarray
 
 
 class ReplayBuffer:
@@ -57,7 +78,8 @@ class ReplayBuffer:
     Parameters
     ----------
     capacity : number of transitions kept (the oldest is overwritten).
-    n_agents, obs_max, act_max, state_dim, delta_dim, row_dim : the per-transition shapes (module docstring).
+    n_agents, obs_max, act_max, state_dim, delta_dim, row_dim, push_dim : the per-transition shapes (module
+        docstring).
     """
 
     def __init__(
@@ -70,6 +92,7 @@ class ReplayBuffer:
         state_dim: int,
         delta_dim: int,
         row_dim: int,
+        push_dim: int = 0,
     ) -> None:
         if capacity < 1:
             raise ValueError(f"buffer capacity must be >= 1, got {capacity}")
@@ -85,7 +108,14 @@ class ReplayBuffer:
             "next_state": (state_dim,),
             "terminated": (),
             "row": (row_dim,),
+            "intended": (n_agents,),
+            "nominal_next": (state_dim,),
+            "nominal_next_obs": (n_agents, obs_max),
+            "push": (push_dim,),
+            "push_mean": (push_dim,),
+            "push_agent": (),
         }
+        self.push_dim = int(push_dim)
         self._shapes = shapes
         self._data = {k: np.zeros((self.capacity, *s), dtype=np.float32) for k, s in shapes.items()}
         self.size = 0
@@ -95,11 +125,24 @@ class ReplayBuffer:
         return self.size
 
     def add(self, **fields: Any) -> None:
-        """Append one transition; every field of the module docstring must be given with its shape."""
-        missing = set(_FIELDS) - set(fields)
+        """Append one transition; every required field of the module docstring must be given with its shape (the
+        optional ones default as the module docstring says)."""
+        missing = set(_REQUIRED) - set(fields)
         extra = set(fields) - set(_FIELDS)
         if missing or extra:
             raise ValueError(f"ReplayBuffer.add: missing fields {sorted(missing)}, unknown fields {sorted(extra)}")
+        fields = dict(fields)
+        if "intended" not in fields:
+            acts = np.asarray(fields["actions"], dtype=np.float32)
+            fields["intended"] = acts.argmax(axis=-1) if acts.ndim == 2 and acts.shape[-1] else np.zeros(acts.shape[0])
+        fields.setdefault("nominal_next", fields["next_state"])
+        fields.setdefault("nominal_next_obs", fields["next_obs"])
+        if self.push_dim == 0:
+            for key in ("push", "push_mean"):
+                fields[key] = np.zeros(0)
+        fields.setdefault("push", np.zeros(self.push_dim))
+        fields.setdefault("push_mean", np.zeros(self.push_dim))
+        fields.setdefault("push_agent", -1.0)
         for key, value in fields.items():
             arr = np.asarray(value, dtype=np.float32)
             if arr.shape != self._shapes[key]:
@@ -127,6 +170,13 @@ class ReplayBuffer:
         if size > self.capacity:
             raise ValueError(f"checkpointed buffer holds {size} transitions, more than the capacity {self.capacity}")
         for k in _FIELDS:
+            if k not in state and k in _OPTIONAL:  # a checkpoint written before the field existed
+                default = {"nominal_next": state.get("next_state"), "nominal_next_obs": state.get("next_obs"),
+                           "push_agent": -np.ones(size)}.get(k)
+                if k == "intended":
+                    default = np.asarray(state["actions"]).argmax(axis=-1) if self._shapes["actions"][-1] else None
+                self._data[k][:size] = 0.0 if default is None else np.asarray(default, dtype=np.float32)
+                continue
             arr = np.asarray(state[k], dtype=np.float32)
             if arr.shape[1:] != self._shapes[k]:
                 raise ValueError(f"checkpointed buffer field {k} has shape {arr.shape[1:]}, expected {self._shapes[k]}")

@@ -186,6 +186,10 @@ class RobustConfig(LearnerConfig):
     """K of Eq. 27 (Alg. 1 line 5): sampled joint actions per state for the interaction entropy."""
     adversarial_rollouts: bool = True
     """Apply the active nature's perturbations while collecting data (Alg. 1 lines 7–11)."""
+    push_std: float = 0.5
+    """σ_u of the environment adversary's Gaussian push sample u ∼ N(μ_ξ, σ_u² I) at rollout (the push is the ball
+    map of u, Eq. 19's score-function gradient trains μ_ξ; units of the physical head's raw output, where the ball
+    map saturates at ‖u‖ ≈ 2). Not in the paper."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -193,7 +197,7 @@ class RobustConfig(LearnerConfig):
             validate_radius(getattr(self, name), name)
         if self.family not in torch_families():
             raise ValueError(f"family must be one of {', '.join(map(repr, torch_families()))}, got {self.family!r}")
-        for name in ("adversary_lr", "dynamics_lr", "sigma_min", "sigma_max"):
+        for name in ("adversary_lr", "dynamics_lr", "sigma_min", "sigma_max", "push_std"):
             _positive(name, getattr(self, name))
         if self.sigma_min > self.sigma_max:
             raise ValueError(f"sigma_min ({self.sigma_min}) must not exceed sigma_max ({self.sigma_max})")

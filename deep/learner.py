@@ -59,7 +59,7 @@ from deep.common import (
 from deep.config import LearnerConfig, RobustConfig
 from deep.dynamics import BehaviourModel, GaussianDynamics
 from deep.entropy_estimates import joint_entropy_mc, sample_log_probs
-from deep.envs.base import EnvSpec, StepResult
+from deep.envs.base import NOMINAL_NEXT_OBS, NOMINAL_NEXT_STATE, EnvSpec, StepResult
 from deep.nature import NaturePerturbations
 from deep.nets import LoopMLP, StackedMLP, clip_grad_norm_per_member, make_multi_mlp
 from deep.records import Decision, NominalPlay, TensorBatch
@@ -121,6 +121,8 @@ class MultiAgentLearner(NaturePerturbations):
             self._build_networks()
             self.adv_critic: StackedMLP | LoopMLP = self.critic
             self.adv_critic_target: StackedMLP | LoopMLP = self.critic_target
+            self.nominal_critic: StackedMLP | LoopMLP | None = None
+            self.nominal_critic_target: StackedMLP | LoopMLP | None = None
             self._build_extra()
         for module in self.networks().values():
             module.to(self.device)
@@ -135,6 +137,7 @@ class MultiAgentLearner(NaturePerturbations):
             state_dim=self.S,
             delta_dim=self.delta_dim,
             row_dim=self.S if self.finite else 0,
+            push_dim=0 if self.finite else spec.noise_dim,
         )
         self.steps = 0
         self.updates = 0
@@ -167,6 +170,8 @@ class MultiAgentLearner(NaturePerturbations):
                     opts[name] = _adam(params, lr=c.adversary_lr)
             if self.adv_critic is not self.critic:
                 opts["adv_critic"] = _adam(self.adv_critic.parameters(), lr=c.critic_lr)
+            if self.nominal_critic is not None:
+                opts["nominal_critic"] = _adam(self.nominal_critic.parameters(), lr=c.critic_lr)
             if self.dynamics is not None:
                 opts["dynamics"] = _adam(self.dynamics.parameters(), lr=c.dynamics_lr)
             if self.behaviour is not None:
@@ -174,9 +179,10 @@ class MultiAgentLearner(NaturePerturbations):
         return opts
 
     def build_robust_parts(self, *, int_dim: int, env_dim: int, joint: bool, condition_dim: int,
-                           dynamics: bool, behaviour: bool) -> None:
+                           dynamics: bool, behaviour: bool, nominal_critic: bool = False) -> None:
         """For robust learners (call from :meth:`_build_extra`): nature's networks, nature's critic (Table 3's
-        Adv_Critic) with its target, the dynamics model φ and the behaviour model."""
+        Adv_Critic) with its target, the nominal critic Q_nom of the ``sequential`` structure with its target
+        (``nominal_critic``), the dynamics model φ and the behaviour model."""
         c = self.config
         if not isinstance(c, RobustConfig):
             raise ValueError("build_robust_parts needs a RobustConfig")
@@ -187,6 +193,10 @@ class MultiAgentLearner(NaturePerturbations):
             self.adv_critic = make_multi_mlp([self.S + self.F] * self.n, [1] * self.n, c.critic_hidden,
                                              batched=c.batched)
             self.adv_critic_target = copy.deepcopy(self.adv_critic)
+        if nominal_critic:
+            self.nominal_critic = make_multi_mlp([self.S + self.F] * self.n, [1] * self.n, c.critic_hidden,
+                                                 batched=c.batched)
+            self.nominal_critic_target = copy.deepcopy(self.nominal_critic)
         if dynamics:
             self.dynamics = GaussianDynamics(self.S, self.F, c.dynamics_hidden)
         if behaviour:
@@ -206,6 +216,9 @@ class MultiAgentLearner(NaturePerturbations):
         if self.adv_critic is not self.critic:
             nets["adv_critic"] = self.adv_critic
             nets["adv_critic_target"] = self.adv_critic_target
+        if self.nominal_critic is not None and self.nominal_critic_target is not None:
+            nets["nominal_critic"] = self.nominal_critic
+            nets["nominal_critic_target"] = self.nominal_critic_target
         if self.dynamics is not None:
             nets["dynamics"] = self.dynamics
         if self.behaviour is not None:
@@ -217,6 +230,8 @@ class MultiAgentLearner(NaturePerturbations):
         pairs: list[tuple[nn.Module, nn.Module]] = [(self.actor_target, self.actor), (self.critic_target, self.critic)]
         if self.adv_critic is not self.critic:
             pairs.append((self.adv_critic_target, self.adv_critic))
+        if self.nominal_critic is not None and self.nominal_critic_target is not None:
+            pairs.append((self.nominal_critic_target, self.nominal_critic))
         return pairs
 
     # ------------------------------------------------------------------------------------------------------------
@@ -400,12 +415,12 @@ class MultiAgentLearner(NaturePerturbations):
             encoded = a.astype(np.float32)
             behaviour = np.ones((self.n, self.act_max))
             env_actions = [encoded[i, : self.act_dims[i]].copy() for i in range(self.n)]
-        next_dist: np.ndarray | None = None
-        phys: np.ndarray | None = None
         if natures and self.environment_on:
             flat = self.to_flat(torch.as_tensor(encoded, device=self.device).unsqueeze(0))
-            next_dist, phys = self._rollout_environment(k, state_t, flat, delta_t, env_actions, transition_row)
-        return Decision(env_actions, encoded, behaviour, delta_vec, next_dist, phys)
+            env = self._rollout_environment(k, state_t, flat, delta_t, env_actions, transition_row, rng)
+            return Decision(env_actions, encoded, behaviour, delta_vec, env.row, env.physical_delta, env.push,
+                            env.push_mean, k if env.push is not None else -1)
+        return Decision(env_actions, encoded, behaviour, delta_vec)
 
     # ------------------------------------------------------------------------------------------------------------
     # storing and updating
@@ -419,24 +434,38 @@ class MultiAgentLearner(NaturePerturbations):
     def encode_transition(self, obs: Sequence[np.ndarray], state: np.ndarray, decision: Decision,
                           result: StepResult, next_state: np.ndarray) -> dict[str, np.ndarray]:
         """The buffer fields of one transition (:mod:`deep.buffer`). Executed actions reported by the environment
-        in ``info["executed_actions"]`` (injected interaction noise) replace the intended ones."""
+        in ``info["executed_actions"]`` (injected interaction noise) replace the intended ones in ``actions`` (what
+        the critics see); the intended own action and the probability the behaviour policy gave *it* are stored
+        for the ratio of Eq. 17 (the behaviour policy drew the intended action; the noise replaced it afterwards).
+        The nominal next state (``info["nominal_next_state"]``, before the environment adversary's push) and the
+        push's Gaussian sample are stored for the nominal critic and Eq. 19's score function."""
         encoded = decision.encoded
         behaviour = np.ones(self.n)
-        executed = result.info.get("executed_actions") if isinstance(result.info, dict) else None
+        info = result.info if isinstance(result.info, dict) else {}
+        executed = info.get("executed_actions")
+        intended = np.zeros(self.n)
         if self.discrete:
             acts = [int(a) for a in (executed if executed is not None else decision.actions)]
+            chosen = [int(a) for a in decision.actions]
             encoded = np.zeros((self.n, self.act_max), dtype=np.float32)
             encoded[np.arange(self.n), acts] = 1.0
-            behaviour = np.array([max(decision.behaviour_dist[i, a], 1e-8) for i, a in enumerate(acts)])
+            behaviour = np.array([max(decision.behaviour_dist[i, a], 1e-8) for i, a in enumerate(chosen)])
+            intended = np.asarray(chosen, dtype=np.float64)
         elif executed is not None:
             encoded = np.zeros((self.n, self.act_max), dtype=np.float32)
             for i, a in enumerate(executed):
                 encoded[i, : self.act_dims[i]] = np.asarray(a, dtype=np.float32).reshape(-1)
-        obs_arr = np.zeros((self.n, self.obs_max), dtype=np.float32)
-        next_arr = np.zeros((self.n, self.obs_max), dtype=np.float32)
-        for i in range(self.n):
-            obs_arr[i, : self.obs_dims[i]] = np.asarray(obs[i], dtype=np.float32).reshape(-1)
-            next_arr[i, : self.obs_dims[i]] = np.asarray(result.obs[i], dtype=np.float32).reshape(-1)
+        obs_arr = self._pad_obs(obs)
+        next_arr = self._pad_obs(result.obs)
+        nominal_state = info.get(NOMINAL_NEXT_STATE)
+        nominal_obs = info.get(NOMINAL_NEXT_OBS)
+        if nominal_state is None or nominal_obs is None:
+            nominal_state, nominal_arr = next_state, next_arr
+        else:
+            nominal_arr = self._pad_obs(nominal_obs)
+        nd = 0 if self.finite else self.spec.noise_dim
+        push = np.zeros(nd) if decision.push is None else np.asarray(decision.push, dtype=np.float64)
+        push_mean = np.zeros(nd) if decision.push_mean is None else np.asarray(decision.push_mean, dtype=np.float64)
         if self.finite:
             row = result.info.get("transition_row")
             if row is None:
@@ -450,7 +479,17 @@ class MultiAgentLearner(NaturePerturbations):
             "rewards": np.asarray(result.rewards, dtype=np.float32), "next_obs": next_arr,
             "next_state": np.asarray(next_state, dtype=np.float32).reshape(-1),
             "terminated": np.asarray(float(result.terminated), dtype=np.float32), "row": row_arr,
+            "intended": intended, "nominal_next": np.asarray(nominal_state, dtype=np.float32).reshape(-1),
+            "nominal_next_obs": nominal_arr, "push": push, "push_mean": push_mean,
+            "push_agent": np.asarray(float(decision.push_agent)),
         }
+
+    def _pad_obs(self, obs: Sequence[np.ndarray]) -> np.ndarray:
+        """Per-agent observations as a zero-padded (N, obs_max) float32 array."""
+        arr = np.zeros((self.n, self.obs_max), dtype=np.float32)
+        for i in range(self.n):
+            arr[i, : self.obs_dims[i]] = np.asarray(obs[i], dtype=np.float32).reshape(-1)
+        return arr
 
     def ready(self) -> bool:
         """Whether enough transitions are stored for updates."""
@@ -480,6 +519,12 @@ class MultiAgentLearner(NaturePerturbations):
             next_state=t(batch.next_state),
             not_done=1.0 - t(batch.terminated),
             row=t(batch.row),
+            intended=t(batch.intended).t().round().long().contiguous(),
+            nominal_next=t(batch.nominal_next),
+            nominal_next_obs=t(batch.nominal_next_obs).transpose(0, 1).contiguous(),
+            push=t(batch.push),
+            push_mean=t(batch.push_mean),
+            push_agent=t(batch.push_agent).round().long(),
         )
 
     def update(self) -> dict[str, float]:
@@ -555,7 +600,9 @@ class MultiAgentLearner(NaturePerturbations):
         if self.config.discrete_actor_gradient == "expected":
             per = -(probs * q_all).sum(dim=-1).mean(dim=1)
         else:
-            a = batch.actions.argmax(dim=-1, keepdim=True)  # (n, B, 1) the replayed own action
+            # the replayed own action as the behaviour policy drew it (the intended one: injected noise may have
+            # executed another, and the stored probability is the intended action's)
+            a = (batch.actions.argmax(dim=-1) if batch.intended is None else batch.intended).unsqueeze(-1)
             logp_a = logp.gather(2, a)[..., 0]
             ratio = (logp_a.detach().exp() / batch.behaviour).clamp(max=self.config.ratio_clip)
             baseline = (probs.detach() * q_all).sum(dim=-1)

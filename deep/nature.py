@@ -23,7 +23,7 @@ from deep.dynamics import BehaviourModel, GaussianDynamics
 from deep.entropy_estimates import joint_entropy_mc, sample_log_probs
 from deep.envs.base import EnvSpec
 from deep.layout import JointLayout
-from deep.records import NominalPlay
+from deep.records import NominalPlay, RolloutPerturbation, TensorBatch
 
 __all__ = ["NaturePerturbations"]
 
@@ -155,10 +155,66 @@ class NaturePerturbations(JointLayout):
         self.physical_scale = torch.as_tensor(arr, dtype=torch.float32, device=self.device)
 
     def physical_shift(self, raw: torch.Tensor) -> torch.Tensor:
-        """Continuous states: the rollout-time physical shift (N, M, noise_dim), ‖δ/σ_ref‖ < √(2 ρ_env)."""
+        """Continuous states: the physical shift (N, M, noise_dim) of the physical head's mean raw[..., S:S+nd],
+        ‖δ/σ_ref‖ < √(2 ρ_env) (the push without sampling: its mode)."""
+        return self.push_of(self.push_mean_of(raw))
+
+    def push_mean_of(self, raw: torch.Tensor) -> torch.Tensor:
+        """The physical head's output (..., noise_dim): the mean of the Gaussian push sample u."""
+        return raw[..., self.S : self.S + self.spec.noise_dim]
+
+    def push_of(self, u: torch.Tensor) -> torch.Tensor:
+        """The push δ of a sample u (..., noise_dim): the ball map ‖δ/σ_ref‖ < √(2 ρ_env) of
+        :func:`deep.adversary.gaussian_ball_shift`, so every push is in the set whatever u is."""
         assert self.rho_env is not None
-        nd = self.spec.noise_dim
-        return gaussian_ball_shift(raw[..., self.S : self.S + nd], self.physical_scale, self.rho_env)
+        return gaussian_ball_shift(u, self.physical_scale, self.rho_env)
+
+    def push_std(self) -> float:
+        """σ_u of the Gaussian push sample (``RobustConfig.push_std``, units of the physical head's output)."""
+        cfg = self.config
+        return cfg.push_std if isinstance(cfg, RobustConfig) else 0.5
+
+    def physical_push_loss(
+        self, raw: torch.Tensor, batch: TensorBatch, value: Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+    ) -> tuple[torch.Tensor, dict[str, float]]:
+        r"""Eq. 19's score-function (REINFORCE) loss of the physical head, per agent (N,).
+
+        The push applied in the simulator is δ = ball(u), u ∼ N(μ_ξ(s, a, δ_ω), σ_u² I) (:meth:`push_of`), so the
+        head is trained where it acts: with stored samples u (transitions that agent i's nature pushed, Alg. 1
+        line 11), the pushed next state s̃' the simulator reached and its nominal next state s' before the push,
+
+        .. math::  L_i = \frac{1}{|B_i|}\sum_{t \in B_i} \min(\rho_t, \bar c)\, \log N(u_t; \mu_\xi, \sigma_u^2)
+                   \,\big(\underline V_i(\tilde s'_t) - \underline V_i(s'_t)\big),
+
+        whose gradient is the score-function estimate of ∇_ξ E_u V̲_i(s̃'(u)) (nature descends it); the value of
+        the unpushed next state is the baseline (it does not depend on u), ρ_t = N(u; μ_now)/N(u; μ_then) the
+        importance ratio of a replayed sample, truncated at ``ratio_clip``. ``value(states (N, B, S), obs
+        (N, B, obs_max))`` is agent i's value V̲_i (N, B), evaluated without gradient. raw (N, B, env_dim).
+        """
+        n = self.n
+        zero = raw.sum(dim=(1, 2)) * 0.0
+        if (self.finite or self.spec.noise_dim == 0 or batch.push is None or batch.push_agent is None
+                or batch.push_mean is None):
+            return zero, {}
+        mine = (batch.push_agent.unsqueeze(0) == torch.arange(n, device=raw.device).unsqueeze(1)).to(raw.dtype)
+        count = mine.sum(dim=1)
+        if float(count.sum()) == 0:
+            return zero, {}
+        var = self.push_std() ** 2
+        mean = self.push_mean_of(raw)
+        u = batch.push.unsqueeze(0)
+        logp = -((u - mean) ** 2).sum(dim=-1) / (2.0 * var)
+        with torch.no_grad():
+            logp_then = -((u - batch.push_mean.unsqueeze(0)) ** 2).sum(dim=-1) / (2.0 * var)
+            ratio = torch.exp(logp.detach() - logp_then).clamp(max=self.config.ratio_clip)
+            pushed = value(batch.next_state.unsqueeze(0).expand(n, *batch.next_state.shape), batch.next_obs)
+            nominal_state = batch.next_state if batch.nominal_next is None else batch.nominal_next
+            nominal_obs = batch.next_obs if batch.nominal_next_obs is None else batch.nominal_next_obs
+            base = value(nominal_state.unsqueeze(0).expand(n, *nominal_state.shape), nominal_obs)
+            adv = (pushed - base) * batch.not_done
+        per = (mine * ratio * logp * adv).sum(dim=1) / count.clamp_min(1.0)
+        stats = {"charts/push_advantage": float((mine * adv).sum() / count.sum().clamp_min(1.0))}
+        return per, stats
 
     def nature_env_dim(self, extra: int = 0) -> int:
         """Size of the environment adversary's output: next-state scores (finite) or the state head plus the
@@ -173,19 +229,24 @@ class NaturePerturbations(JointLayout):
         delta_t: torch.Tensor,
         env_actions: list[Any],
         transition_row: Callable[[list[Any]], np.ndarray] | None,
-    ) -> tuple[np.ndarray | None, np.ndarray | None]:
+        rng: np.random.Generator,
+    ) -> RolloutPerturbation:
         """Nature k's environment perturbation of this step (Alg. 1 lines 8, 11): the perturbed kernel row on
-        finite games, else a physical-state shift (when the environment has one)."""
+        finite games, else a physical push (when the environment has one): δ = ball(u) with
+        u ∼ N(μ_ξ, σ_u² I) drawn from ``rng`` (:meth:`physical_push_loss` trains μ_ξ on it)."""
         raw = self.environment_raw(state_t, flat, self.condition(delta_t))
         if self.finite:
             if transition_row is None:
                 raise ValueError("act: the environment adversary of a finite game needs transition_row")
             row = torch.as_tensor(np.asarray(transition_row(env_actions), dtype=np.float64), device=self.device)
             p = self.next_state_tilt(raw, row.float().unsqueeze(0))[k, 0].double().cpu().numpy()
-            return p / p.sum(), None
+            return RolloutPerturbation(row=p / p.sum())
         if self.spec.noise_dim > 0:
-            return None, self.physical_shift(raw)[k, 0].cpu().numpy().astype(np.float64)
-        return None, None
+            mean = self.push_mean_of(raw)[k, 0].double().cpu().numpy()
+            u = mean + self.push_std() * rng.standard_normal(mean.shape)
+            delta = self.push_of(torch.as_tensor(u, dtype=torch.float32, device=self.device))
+            return RolloutPerturbation(physical_delta=delta.cpu().numpy().astype(np.float64), push=u, push_mean=mean)
+        return RolloutPerturbation()
 
     def condition(self, delta: torch.Tensor) -> torch.Tensor:
         """δ as the environment adversary reads it: itself when conditioned (Alg. 1 line 8), else nothing."""

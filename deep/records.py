@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 import torch
 
-__all__ = ["Decision", "NominalPlay", "TensorBatch"]
+__all__ = ["Decision", "NominalPlay", "RolloutPerturbation", "TensorBatch"]
 
 
 @dataclass(frozen=True)
@@ -25,6 +25,10 @@ class Decision:
     delta : (delta_dim,) float32 — the active nature's interaction perturbation (Alg. 1 line 12), else zeros.
     next_state_distribution : finite games: the environment adversary's P̄(· | s, a) (float64), else None.
     physical_delta : the environment adversary's physical-state shift (noise_dim,), else None.
+    push : the Gaussian sample u (noise_dim,) whose ball map is ``physical_delta`` (Eq. 19's score function reads
+        it), else None.
+    push_mean : the mean of that Gaussian (the physical head's output) at this step, else None.
+    push_agent : the agent k whose nature pushed (−1: none).
     """
 
     actions: list[Any]
@@ -33,6 +37,9 @@ class Decision:
     delta: np.ndarray
     next_state_distribution: np.ndarray | None = None
     physical_delta: np.ndarray | None = None
+    push: np.ndarray | None = None
+    push_mean: np.ndarray | None = None
+    push_agent: int = -1
 
 
 @dataclass
@@ -50,6 +57,12 @@ class TensorBatch:
     next_state: torch.Tensor  # (B, S)
     not_done: torch.Tensor  # (B,)
     row: torch.Tensor  # (B, S) on finite games, else (B, 0)
+    intended: torch.Tensor | None = None  # (N, B) long: discrete intended own actions (None: the executed ones)
+    nominal_next: torch.Tensor | None = None  # (B, S): s' before the adversary's push (None: next_state)
+    nominal_next_obs: torch.Tensor | None = None  # (N, B, obs_max): its observations (None: next_obs)
+    push: torch.Tensor | None = None  # (B, noise_dim): the physical head's Gaussian sample u
+    push_mean: torch.Tensor | None = None  # (B, noise_dim): its mean at rollout time
+    push_agent: torch.Tensor | None = None  # (B,) long: the pushing nature k, −1 for none
     extras: dict[str, torch.Tensor] = field(default_factory=dict)
 
 
@@ -61,3 +74,21 @@ class NominalPlay:
     actions: torch.Tensor  # (N, M, act_max): probabilities (discrete) or actions (continuous)
     flat: torch.Tensor  # (M, F): the flat joint "action" (probabilities, or actions)
     log_nominal: torch.Tensor | None  # discrete: (N, M, O_max) log ν_i(b)
+
+
+@dataclass(frozen=True)
+class RolloutPerturbation:
+    """The active nature's environment perturbation of one rollout step (Alg. 1 lines 8, 11).
+
+    Attributes
+    ----------
+    row : finite games: P̄(· | s, a) (S,) float64, else None.
+    physical_delta : the push δ (noise_dim,) float64 applied to the physical state, else None.
+    push : the Gaussian sample u (noise_dim,) whose ball map is δ, else None.
+    push_mean : the physical head's output, the mean of u (noise_dim,), else None.
+    """
+
+    row: np.ndarray | None = None
+    physical_delta: np.ndarray | None = None
+    push: np.ndarray | None = None
+    push_mean: np.ndarray | None = None

@@ -8,7 +8,9 @@ perturbation, each inside its set by construction:
 - transition: on finite games the Gibbs tilt P̄(· | s, a) of the stored kernel row in its KL (or entropy) ball of
   radius ρ_env (:func:`deep.adversary.kl_ball_tilt`); on continuous states a shift δ_s of the next state with
   ‖δ_s/σ_φ(s, a)‖ < √(2ρ_env), the Gaussian KL ball of the dynamics model φ (Eq. 24), and at rollout time a
-  physical-state shift with ‖δ/σ_ref‖ < √(2ρ_env) (σ_ref: the environment's ``noise_scale``).
+  physical-state push with ‖δ/σ_ref‖ < √(2ρ_env) (σ_ref: the environment's ``noise_scale``), the ball map of a
+  Gaussian sample whose mean the physical head outputs, trained by Eq. 19's score function on the pushes it made
+  (:meth:`deep.nature.NaturePerturbations.physical_push_loss`).
 
 The robust critic target and nature's objective (which it minimises) are
 
@@ -95,6 +97,15 @@ class RMADDPG(MultiAgentLearner):
             critic.requires_grad_(True)
         return self.reward_shift(raw) + gamma * batch.not_done * nxt
 
+    @torch.no_grad()
+    def _nominal_value(self, x: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
+        """V_i(x) (N, B) under nature's critic and the target actors' nominal play (no interaction set here)."""
+        play = self.nominal_play(self.actor_target, obs)
+        if self.discrete:
+            assert play.logp is not None and play.log_nominal is not None
+            return self.discrete_value(self.adv_critic, x, play.logp, play.log_nominal)[0]
+        return self.q_values(self.adv_critic, x, play.flat.unsqueeze(0).expand(self.n, *play.flat.shape))
+
     def _update_round(self, batch: TensorBatch) -> dict[str, float]:
         metrics: dict[str, float] = {}
         with torch.no_grad():
@@ -114,6 +125,10 @@ class RMADDPG(MultiAgentLearner):
         # nature: minimise the robust target under its own critic
         raw = self.environment_raw(batch.state, batch.flat, batch.delta[:, :0])
         per = self.nature_value(batch, raw, self.adv_critic, grad=True).mean(dim=1)
+        if not self.finite and self.spec.noise_dim > 0:  # the physical head, trained where it acts (Eq. 19)
+            push, stats = self.physical_push_loss(raw, batch, self._nominal_value)
+            per = per + push
+            metrics |= stats
         assert self.nature is not None
         self._step("environment", per.sum(), list(self.nature.members().values()))
         metrics |= {f"losses/nature_{i}": float(v) for i, v in enumerate(per.detach().cpu())}

@@ -190,18 +190,23 @@ def test_registry_and_variants() -> None:
         config_for("maddpg", {"gamma": 1.0})
 
 
-def test_exact_adversary_on_a_finite_game_is_the_inner_solver() -> None:
+@pytest.mark.parametrize("structure", ["rectangular", "sequential"])
+def test_exact_adversary_on_a_finite_game_is_the_inner_solver(structure: str) -> None:
     """With adversary_solver='exact' nature's interaction perturbation is are_ref.worst_case's minimiser: no learned
-    perturbation in the same set does better (for the critic at hand)."""
+    perturbation in the same set does better for the critic it answers — the robust critic (rectangular) or the
+    nominal critic Q_nom (sequential, Eq. 9–10)."""
     env = _env("tabular", noise=None)
     learner = make_learner("are_ac", env.spec, {**LEARNERS["are_ac"].config_class._tiny_overrides(), **TINY,
-                                                "adversary_solver": "exact"}, seed=0)
+                                                "adversary_solver": "exact", "structure": structure}, seed=0)
+    assert (learner.nominal_critic is not None) == (structure == "sequential")
     _train(learner, env, episodes=2)
     x, obs = learner.finite_states()
     play = learner.nominal_play(learner.actor, obs)
     log_q, _ = learner.interaction_perturbation(x, play, obs)
+    answered = learner.interaction_critic(learner.critic)
+    assert (answered is learner.critic) == (structure == "rectangular")
     with torch.no_grad():
-        qbar = torch.einsum("nma,nmao->nmo", play.actions, learner.q_table(learner.critic, x))
+        qbar = torch.einsum("nma,nmao->nmo", play.actions, learner.q_table(answered, x))
         exact = (log_q.exp() * qbar).sum(-1)
         nominal = (play.log_nominal.exp() * qbar).sum(-1)
         gen = torch.Generator().manual_seed(0)

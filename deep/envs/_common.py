@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from deep.envs.base import EnvSpec, StepResult
+from deep.envs.base import NOMINAL_NEXT_OBS, NOMINAL_NEXT_STATE, EnvSpec, StepResult
 
 __all__ = ["validate_actions", "validate_delta", "SimulatorEnv"]
 
@@ -128,12 +128,13 @@ class SimulatorEnv:
         self._t += 1
         truncated = self._t >= self.spec.episode_length
         self._done = terminated or truncated
+        obs = self.observe()
         return StepResult(
-            obs=self.observe(),
+            obs=obs,
             rewards=np.asarray(rewards, dtype=np.float64).reshape(self.spec.n_agents).copy(),
             terminated=bool(terminated),
             truncated=bool(truncated),
-            info=info,
+            info={**info, NOMINAL_NEXT_STATE: self.state(), NOMINAL_NEXT_OBS: [o.copy() for o in obs]},
         )
 
     def perturb_physical_state(self, delta: np.ndarray) -> None:

@@ -23,7 +23,18 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-__all__ = ["StepResult", "MultiAgentEnv", "EnvSpec", "PerturbableEnv"]
+__all__ = ["StepResult", "MultiAgentEnv", "EnvSpec", "PerturbableEnv", "NOMINAL_NEXT_STATE", "NOMINAL_NEXT_OBS",
+           "INTENDED_ACTIONS"]
+
+NOMINAL_NEXT_STATE = "nominal_next_state"
+"""``StepResult.info`` key: the global state reached by ``step`` before anything moved it afterwards (the environment
+adversary's push of Alg. 1 line 11 comes after ``step``): s' under the nominal environment, which the nominal critic
+of the ``sequential`` structure learns from. Recorded by every simulator wrapper and by ``NoisyEnv`` (after its
+injected noise, which is part of the environment the agents train in)."""
+NOMINAL_NEXT_OBS = "nominal_next_obs"
+"""``StepResult.info`` key: the per-agent observations of that state (list of arrays)."""
+INTENDED_ACTIONS = "intended_actions"
+"""``StepResult.info`` key: the actions the agents chose, when the environment executed others (``NoisyEnv``)."""
 
 
 @dataclass(frozen=True)

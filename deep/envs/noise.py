@@ -58,7 +58,15 @@ from typing import Any
 import numpy as np
 
 from deep.envs._common import validate_actions
-from deep.envs.base import EnvSpec, MultiAgentEnv, PerturbableEnv, StepResult
+from deep.envs.base import (
+    INTENDED_ACTIONS,
+    NOMINAL_NEXT_OBS,
+    NOMINAL_NEXT_STATE,
+    EnvSpec,
+    MultiAgentEnv,
+    PerturbableEnv,
+    StepResult,
+)
 
 __all__ = [
     "NOISE_LEVELS",
@@ -217,7 +225,8 @@ class NoisyEnv:
     turns them into the executed actions, the environment steps on those, then the environmental noise moves the
     physical state and the returned observations are re-read from the perturbed state. ``info`` gains
     ``intended_actions``, ``executed_actions`` and ``env_delta`` (None when that source is off), which the
-    entropy diagnostics of §4.4 need.
+    entropy diagnostics of §4.4 need, and — with environmental noise — the state and observations after it as
+    ``nominal_next_state``/``nominal_next_obs`` (:mod:`deep.envs.base`).
     """
 
     def __init__(
@@ -307,7 +316,10 @@ class NoisyEnv:
             delta = environment_delta(self.env_sigma, self._rng_env)
             self.env.perturb_physical_state(delta)
             obs = self.observe()
-        info = {**result.info, "intended_actions": intended, "executed_actions": executed, "env_delta": delta}
+        info = {**result.info, INTENDED_ACTIONS: intended, "executed_actions": executed, "env_delta": delta}
+        if delta is not None:  # the nominal next state of the learners is the one the agents train in: noise included
+            info[NOMINAL_NEXT_STATE] = self.env.state()
+            info[NOMINAL_NEXT_OBS] = [np.array(o, copy=True) for o in obs]
         return StepResult(
             obs=obs, rewards=result.rewards, terminated=result.terminated, truncated=result.truncated, info=info
         )
