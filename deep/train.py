@@ -78,6 +78,7 @@ from deep.common import (
 from deep.envs.base import MultiAgentEnv, StepResult
 from deep.envs.noise import NOISE_LEVELS
 from deep.envs.registry import ENV_NAMES, TABULAR_PREFIX, make_env
+from deep.envs.roles import evaluation_columns
 from deep.learner import MultiAgentLearner
 
 __all__ = ["TrainConfig", "TrainResult", "evaluate", "load_learner", "make_learner_for", "run_episode", "train"]
@@ -309,12 +310,16 @@ def evaluate(learner: MultiAgentLearner, env: MultiAgentEnv, episodes: int, seed
     rng = np.random.default_rng([seed, 2])
     totals = []
     per_agent = np.zeros(env.spec.n_agents)
+    returns, lengths = [], []
     for k in range(episodes):
-        ret, _, _ = run_episode(env, learner, seed=_eval_seed(seed, k), explore=False, rng=rng)
+        ret, length, _ = run_episode(env, learner, seed=_eval_seed(seed, k), explore=False, rng=rng)
         totals.append(float(ret.mean()))
         per_agent += ret
+        returns.append(ret)
+        lengths.append(length)
     out = {"eval/return": float(np.mean(totals)), "eval/return_std": float(np.std(totals))}
     out |= {f"eval/return_{i}": float(v / episodes) for i, v in enumerate(per_agent)}
+    out |= evaluation_columns(env.spec.name, returns, lengths)  # every role's return and Table 1's metric
     return out
 
 
