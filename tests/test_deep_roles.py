@@ -92,6 +92,6 @@ def test_role_returns_rejects_bad_input() -> None:
     with pytest.raises(ValueError, match="non-finite"):
         role_returns("simple_push", [[np.nan, 2.0]], [50])
     with pytest.raises(ValueError, match="shape"):
-        role_returns("simple_push", [1.0, 2.0], [50])
+        role_returns("simple_push", np.array([1.0, 2.0]), [50])
     with pytest.raises(ValueError, match="agent count"):
         roles_of("unknown_env")

@@ -44,10 +44,11 @@ per-episode return is logged besides (``eval/return/<role>``), so another readin
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 __all__ = [
     "EVAL_ROLE_PREFIX",
@@ -175,8 +176,7 @@ class RoleReturns:
         return float(self.metric.std())
 
 
-def role_returns(env: str, returns: Sequence[Sequence[float]] | np.ndarray,
-                 lengths: Sequence[int] | np.ndarray) -> RoleReturns:
+def role_returns(env: str, returns: ArrayLike, lengths: ArrayLike) -> RoleReturns:
     """Role returns of E episodes of ``env`` from their per-agent returns.
 
     Parameters
@@ -208,8 +208,7 @@ def role_returns(env: str, returns: Sequence[Sequence[float]] | np.ndarray,
     return RoleReturns(table, per_role, metric)
 
 
-def evaluation_columns(env: str, returns: Sequence[Sequence[float]] | np.ndarray,
-                       lengths: Sequence[int] | np.ndarray) -> dict[str, float]:
+def evaluation_columns(env: str, returns: ArrayLike, lengths: ArrayLike) -> dict[str, float]:
     """The metrics.csv columns of one evaluation (E episodes): ``eval/return/<role>`` for every role,
     ``eval/table1`` and ``eval/table1_std`` (see :func:`role_returns` for the arguments)."""
     rr = role_returns(env, returns, lengths)
