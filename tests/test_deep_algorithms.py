@@ -16,6 +16,7 @@ import torch
 from deep.adversary import kl_ball_tilt
 from deep.algorithms import ALGORITHMS, LEARNERS, config_for, make_learner
 from deep.are_ac import AREAC
+from deep.common import from_plain, to_plain
 from deep.config import RobustConfig
 from deep.envs.registry import make_env
 from deep.learner import MultiAgentLearner
@@ -119,10 +120,10 @@ def test_smoke(algo: str, family: str) -> None:
         _check_sets(learner, env)
         # checkpoint round trip: a fresh learner loaded from the state continues identically
         buf = io.BytesIO()
-        torch.save(learner.state_dict(), buf)
+        torch.save(to_plain(learner.state_dict()), buf)
         buf.seek(0)
         twin = _learner(algo, env, seed=0)
-        twin.load_state_dict(torch.load(buf, weights_only=False))
+        twin.load_state_dict(from_plain(torch.load(buf, weights_only=True)))
         a = learner.update()
         b = twin.update()
         assert a == b
@@ -251,9 +252,9 @@ def test_policy_average_is_the_moving_average_of_the_iterates() -> None:
     assert not all(np.allclose(a, p) for a, p in zip(avg, learner.tabular_policy(env), strict=True))
     twin = make_learner("are_ac", env.spec, overrides, seed=1)
     buf = io.BytesIO()
-    torch.save(learner.state_dict(), buf)
+    torch.save(to_plain(learner.state_dict()), buf)
     buf.seek(0)
-    twin.load_state_dict(torch.load(buf, weights_only=False))
+    twin.load_state_dict(from_plain(torch.load(buf, weights_only=True)))
     for a, b in zip(twin.tabular_policy(env, averaged=True), avg, strict=True):
         np.testing.assert_array_equal(a, b)
     with pytest.raises(ValueError, match="policy_average"):

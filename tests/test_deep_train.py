@@ -13,6 +13,7 @@ import pytest
 import torch
 
 import deep.train as train_module
+from deep.common import load_checkpoint
 from deep.train import TrainConfig, evaluate, load_learner, train
 
 torch.set_num_threads(1)
@@ -109,7 +110,7 @@ def test_divergence_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path: P
     assert result.status == "diverged"
     assert "losses/critic_0" in (result.message or "") and "step" in (result.message or "")
     assert result.episodes == 4  # the last checkpoint before the NaNs reached an update
-    ckpt = torch.load(tmp_path / "nan" / "checkpoint.pt", weights_only=False)
+    ckpt = load_checkpoint(tmp_path / "nan" / "checkpoint.pt")
     assert ckpt["episode"] == 4
     done = json.loads((tmp_path / "nan" / "result.json").read_text())
     assert done["status"] == "diverged" and "divergence in losses/critic_0" in done["message"]
