@@ -524,3 +524,60 @@ def test_a_new_family_needs_the_core_family_and_its_twin_only() -> None:
     finally:
         unregister_torch_family("half_kl")
         unregister_family("half_kl")
+
+
+def test_eq17_ratio_stores_the_intended_actions_probability_when_noise_replaced_it() -> None:
+    """NoisyEnv may execute another action than the one the behaviour policy drew: the critic sees the executed one,
+    Eq. 17's ratio needs the probability of the intended one (the draw the policy made), and the actor step
+    differentiates log π at the intended action."""
+    from deep.algorithms import make_learner
+    from deep.envs.base import StepResult
+    from deep.envs.registry import make_env
+    from deep.records import Decision
+
+    env = make_env("tabular:two_state", noise=None, seed=0)
+    learner = make_learner("maddpg", env.spec, {"batch_size": 2, "learning_starts": 2}, seed=0)
+    obs = env.reset(seed=0)
+    state = env.state()
+    behaviour = np.array([[0.7, 0.3], [0.2, 0.8]])
+    encoded = np.zeros((2, 2), dtype=np.float32)
+    encoded[[0, 1], [0, 1]] = 1.0
+    decision = Decision([0, 1], encoded, behaviour, np.zeros(learner.delta_dim, dtype=np.float32))
+    stepped = env.step([1, 0])
+    info = {**stepped.info, "executed_actions": [1, 0], "intended_actions": [0, 1]}
+    result = StepResult(stepped.obs, stepped.rewards, stepped.terminated, stepped.truncated, info)
+    fields = learner.encode_transition(obs, state, decision, result, env.state())
+    assert np.array_equal(fields["actions"], np.array([[0, 1], [1, 0]], dtype=np.float32))  # the critic: executed
+    assert np.allclose(fields["behaviour"], [0.7, 0.8])  # the ratio: π + δ of the intended actions
+    assert np.array_equal(fields["intended"], [0, 1])
+    learner.buffer.add(**fields)
+    batch = learner.tensor_batch(learner.buffer.all())
+    assert batch.intended is not None and batch.intended[:, 0].tolist() == [0, 1]
+
+
+def test_m3ddpg_uses_the_public_trainers_two_epsilons() -> None:
+    """github.com/dadadidodi/m3ddpg (maddpg/trainer/maddpg.py): the actor's perturbation of agent j has norm
+    adv_eps = 1e-3 when j is on the other team and adv_eps_s = 1e-5 when j is a teammate; the critic target uses
+    adv_eps for every other agent."""
+    from deep.algorithms import make_learner
+    from deep.envs.registry import make_env
+    from deep.m3ddpg import M3DDPG
+
+    env = make_env("simple_tag", noise=None, seed=0)
+    learner = make_learner("m3ddpg", env.spec, {"num_adversaries": 1, "actor_hidden": (8,),
+                                                "critic_hidden": (8,)}, seed=0)
+    assert isinstance(learner, M3DDPG)
+    rates = learner.epsilon_rates(target=False)
+    assert rates[0, 1:].tolist() == pytest.approx([1e-3] * 3)  # the adversary against the good agents
+    assert rates[1, 0] == pytest.approx(1e-3) and rates[1, 2:].tolist() == pytest.approx([1e-5] * 2)
+    assert torch.all(rates.diagonal() == 0)
+    target = learner.epsilon_rates(target=True)
+    assert torch.allclose(target + torch.eye(4) * 1e-3, torch.full((4, 4), 1e-3))
+    # the perturbation really has those norms, per other agent
+    x = torch.randn(4, 5, learner.S)
+    joint = torch.zeros(4, 5, learner.F)  # at 0 the float32 difference keeps the 1e-5 sizes exact
+    moved = learner.adversarial_joint(learner.critic, x, joint) - joint
+    for j in range(4):
+        sl = slice(int(learner._offsets[j]), int(learner._offsets[j + 1]))
+        norms = moved[:, :, sl].norm(dim=-1)  # (N, M)
+        assert torch.allclose(norms, rates[:, j].unsqueeze(1).expand(4, 5), rtol=1e-3, atol=1e-9)
