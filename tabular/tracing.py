@@ -81,6 +81,7 @@ _TAU_START = 10.0
 _TAU_TIGHTEN = 0.3
 _TAU_END = 1e-9
 _THRESHOLDS = (1e-3, 3e-2, 0.2)
+_REPAIRS = 4  # active-set pivots per tightening
 _ELL_MIN = math.log(1e-10)  # the pooled multiplier's floor, λ = 1e-10 · sc
 
 
@@ -99,7 +100,7 @@ class TracingResult:
     converged : bool
         The certificate is certified and its total ≤ tol.
     iterations : int
-        Newton iterations (correctors and tightenings) over all paths.
+        Newton iterations (starts, correctors and tightenings) over all paths.
     paths : int
         Paths followed (the uniform prior first, then seeded priors while time is left).
     message : str
@@ -145,11 +146,17 @@ class _Model:
                            and self.gamma > 0)
         self.rho_env = float(spec.rho_env) if spec.rho_env is not None else 0.0
         self.rho_int = spec.rho_int
-        self._cache: list[dict[tuple[bytes, bytes], tuple[Array, Array | None]]] = [{} for _ in range(self.N)]
+        self._cache: list[dict[tuple[bytes, bytes, float], tuple[Array, Array | None]]] = [
+            {} for _ in range(self.N)]
+        self._t_warm: dict[tuple[str, int, int], Array] = {}  # nature's last tilt temperatures, per batch shape
 
-    def stage_matrix(self, i: int, V: Array, lam: Array | None) -> tuple[Array, Array | None]:
-        """M_i (S, k, n) at agent i's value V (S,) (absolute units) and, for pooled, λ (S,); with d = ∂Φ/∂λ."""
-        key = (V.tobytes(), b"" if lam is None else lam.tobytes())
+    def stage_matrix(self, i: int, V: Array, lam: Array | None, tau_abs: float = 0.0) -> tuple[Array, Array | None]:
+        """M_i (S, k, n) at agent i's value V (S,) (absolute units) and, for pooled, λ (S,); with d = ∂Φ/∂λ.
+
+        ``tau_abs`` > 0 (rectangular, environment on): the smoothed environment, each row's
+        min_{p ∈ U(P_ab, ρ_env)} γ p·V + τ KL(p ‖ m) (the same smoothing as nature's, so that the path also
+        crosses the rows' corners, a vertex of the simplex inside a large ball, without a kink)."""
+        key = (V.tobytes(), b"" if lam is None else lam.tobytes(), tau_abs)
         cache = self._cache[i]
         hit = cache.get(key)
         if hit is not None:
@@ -159,6 +166,12 @@ class _Model:
             assert lam is not None
             ph = pooled_phi(self.R[i], self.P[i], self.gamma, V, np.maximum(lam, 0.0), self.spec.family)
             out = (ph.phi, ph.d)
+        elif tau_abs > 0.0 and self.spec.environment_on and self.rho_env > 0.0 and self.gamma > 0.0:
+            rows = self.P[i].reshape(-1, self.S)
+            cost = np.broadcast_to(self.gamma * V, rows.shape)
+            p, d, _ = self.smooth_min(cost, rows, self.rho_env, tau_abs, f"env{i}")
+            smin = np.sum(p * cost, axis=1) + tau_abs * d
+            out = (self.R[i] + smin.reshape(self.R[i].shape), None)
         else:
             env = environment_worst_case(self.R[i], self.P[i], self.gamma, V, self.spec)
             out = (env.q_robust, None)
@@ -173,29 +186,36 @@ class _Model:
             return nu
         return np.full_like(nu, 1.0 / nu.shape[1])
 
-    def radius(self, nu: Array) -> tuple[Array, Array]:
-        """The KL ball (base m (B, n), radius r (B,)) of the family's interaction set around ν (B, n)."""
-        assert self.rho_int is not None
+    def radius(self, nu: Array, rho: float | None = None) -> tuple[Array, Array]:
+        """The KL ball (base m (B, n), radius r (B,)) of the family's set of radius ρ (default ρ_int) around ν."""
+        rho_v = self.rho_int if rho is None else rho
+        assert rho_v is not None
         if self.spec.family == "kl":
-            return nu, np.full(nu.shape[0], self.rho_int)
+            return nu, np.full(nu.shape[0], rho_v)
         n = nu.shape[1]
         m = np.full_like(nu, 1.0 / n)
-        return m, np.maximum(self.rho_int + _kl(nu, m), 0.0)
+        return m, np.maximum(rho_v + _kl(nu, m), 0.0)
 
-    def nature(self, c: Array, nu: Array, tau_abs: float) -> tuple[Array, Array, Array]:
+    def nature(self, c: Array, nu: Array, tau_abs: float, slot: str = "main") -> tuple[Array, Array, Array]:
         """q_τ (B, n), KL(q_τ ‖ m) (B,) and t − τ ≥ 0 (B,) for costs c (B, n) and nominal ν; τ = 0: the exact
-        answer of :func:`are_ref.worst_case.worst_case` (then the third output is its multiplier λ(c)).
+        answer of :func:`are_ref.worst_case.worst_case` (then the third output is its multiplier λ(c))."""
+        if self.rho_int is None:
+            B = c.shape[0]
+            return nu, np.zeros(B), np.zeros(B)
+        return self.smooth_min(c, nu, self.rho_int, tau_abs, slot)
+
+    def smooth_min(self, c: Array, nu: Array, rho: float, tau_abs: float, slot: str) -> tuple[Array, Array, Array]:
+        """argmin_{q ∈ U(ν, ρ)} c·q + τ KL(q ‖ m) for every row (the family's set; m its base), its KL and t − τ.
 
         q_τ = the Gibbs tilt of m at t = max(τ, λ(c)); since KL(p_t ‖ m) decreases in t, λ(c) ≤ τ iff the tilt
-        at τ is in the ball, and only the other rows need the exact multiplier (``worst_case``)."""
+        at τ is in the ball, and only the other rows need the multiplier: Newton's method in log t from the
+        previous call's t (``slot`` names the batch), cold rows from ``worst_case``'s multiplier."""
         B = c.shape[0]
-        if self.rho_int is None:
-            return nu, np.zeros(B), np.zeros(B)
         if tau_abs <= 0.0:
-            wc = worst_case(c, nu, self.rho_int, self.spec.family)
+            wc = worst_case(c, nu, rho, self.spec.family)
             q = np.asarray(wc.p)
             return q, _kl(q, self.base(nu)), np.asarray(wc.multiplier, dtype=np.float64)
-        m, r = self.radius(nu)
+        m, r = self.radius(nu, rho)
         with np.errstate(divide="ignore"):
             logm = np.where(m > 0, np.log(np.where(m > 0, m, 1.0)), -np.inf)
         a = logm - (c - np.min(np.where(m > 0, c, np.inf), axis=1, keepdims=True)) / tau_abs
@@ -206,14 +226,30 @@ class _Model:
         excess = np.zeros(B)
         bind = d > r
         if np.any(bind):
-            wc = worst_case(c[bind], nu[bind], self.rho_int, self.spec.family)
-            q[bind] = wc.p
-            d[bind] = _kl(q[bind], m[bind])
-            excess[bind] = np.maximum(np.asarray(wc.multiplier) - tau_abs, 0.0)
+            key = (slot, B, c.shape[1])
+            warm = self._t_warm.get(key)
+            t0 = warm[bind] if warm is not None else np.full(int(bind.sum()), np.nan)
+            shift = np.where(m[bind] > 0, c[bind] - np.min(np.where(m[bind] > 0, c[bind], np.inf), axis=1,
+                                                              keepdims=True), 0.0)
+            qb, db, tb, ok = _tilt_newton(shift, logm[bind], r[bind], t0, tau_abs)
+            if not np.all(ok):  # cold rows (no warm start) and the rare failure: worst_case's multiplier
+                rows = np.flatnonzero(bind)[~ok]
+                wc = worst_case(c[rows], nu[rows], rho, self.spec.family)
+                lam = np.asarray(wc.multiplier, dtype=np.float64)
+                qb2, db2, tb2, ok2 = _tilt_newton(shift[~ok], logm[rows], r[rows], lam, tau_abs)
+                qb[~ok] = np.where(ok2[:, None], qb2, wc.p)
+                db[~ok] = np.where(ok2, db2, _kl(np.asarray(wc.p), m[rows]))
+                tb[~ok] = np.where(ok2, tb2, lam)
+            q[bind] = qb
+            d[bind] = db
+            excess[bind] = np.maximum(tb - tau_abs, 0.0)
+            t_all = np.full(B, np.nan)
+            t_all[bind] = tb
+            self._t_warm[key] = t_all
         return q, d, excess
 
-
-    def nature_many(self, cs: list[Array], nus: list[Array], tau_abs: float) -> list[tuple[Array, Array, Array]]:
+    def nature_many(self, cs: list[Array], nus: list[Array], tau_abs: float,
+                    slot: str = "main") -> list[tuple[Array, Array, Array]]:
         """:meth:`nature` for every agent's rows in one batch per row length (one ``worst_case`` call)."""
         out: list[tuple[Array, Array, Array] | None] = [None] * len(cs)
         by_n: dict[int, list[int]] = {}
@@ -221,13 +257,52 @@ class _Model:
             by_n.setdefault(c.shape[1], []).append(i)
         for members in by_n.values():
             q, d, ex = self.nature(np.concatenate([cs[i] for i in members]),
-                                   np.concatenate([nus[i] for i in members]), tau_abs)
+                                   np.concatenate([nus[i] for i in members]), tau_abs, slot)
             off = 0
             for i in members:
                 b = cs[i].shape[0]
                 out[i] = (q[off:off + b], d[off:off + b], ex[off:off + b])
                 off += b
         return [o for o in out if o is not None]
+
+
+def _tilt_newton(shift: Array, logm: Array, r: Array, t0: Array, tau: float,
+                 iters: int = 6) -> tuple[Array, Array, Array, NDArray[np.bool_]]:
+    """The tilt p_t ∝ m e^{−c/t} with KL(p_t ‖ m) = r, t > τ, by Newton's method in log t from t0 (warm: the
+    previous call's t; NaN rows are left to the caller), dKL/d log t = −Var_p(c)/t². ``shift``: costs minus their
+    minimum on the base's support (B, n). Returns p, KL, t and which rows met |KL − r| ≤ 1e-13 r (the others need
+    a cold solve)."""
+    t = np.where(np.isfinite(t0) & (t0 > tau), t0, np.nan)
+    ok = np.zeros(t.shape, dtype=bool)
+    p = np.zeros_like(shift)
+    d = np.zeros_like(r)
+    active = np.isfinite(t)
+    for _ in range(iters):
+        if not np.any(active):
+            break
+        ta = t[active][:, None]
+        a = logm[active] - shift[active] / ta
+        amax = np.max(a, axis=1, keepdims=True)
+        e = np.exp(a - amax)
+        z = e.sum(axis=1, keepdims=True)
+        pa = e / z
+        mean = np.sum(pa * shift[active], axis=1)
+        da = -mean / ta[:, 0] - (amax[:, 0] + np.log(z[:, 0]))
+        var = np.sum(pa * (shift[active] - mean[:, None]) ** 2, axis=1)
+        f = da - r[active]
+        idx = np.flatnonzero(active)
+        p[idx], d[idx] = pa, np.maximum(da, 0.0)
+        conv = np.abs(f) <= 1e-13 * r[active]
+        ok[idx[conv]] = True
+        with np.errstate(over="ignore", divide="ignore"):
+            step = np.where(var > 0, f * ta[:, 0] ** 2 / np.where(var > 0, var, 1.0), np.inf)
+        un = np.log(ta[:, 0]) + np.clip(step, -2.0, 2.0)
+        un = np.where(un <= math.log(tau), 0.5 * (np.log(ta[:, 0]) + math.log(tau)), un)
+        upd = idx[~conv]
+        t[upd] = np.exp(un[~conv])
+        active = np.zeros_like(active)
+        active[upd] = np.isfinite(t[upd])
+    return p, d, t, ok
 
 
 def _kl(q: Array, m: Array) -> Array:
@@ -256,7 +331,7 @@ def _lam_rows(m: _Model, V: Array, pol: list[Array], nus: list[Array], ell: Arra
         Ms.append(M0)
         ds.append(d0)
         cs.append(np.einsum("sab,sa->sb", M0, pol[i]))
-    nat = m.nature_many(cs, nus, tau_abs)
+    nat = m.nature_many(cs, nus, tau_abs, "lambda0")
     out = []
     for i in range(m.N):
         spent0 = np.einsum("sa,sab,sb->s", pol[i], ds[i], nat[i][0])
@@ -337,17 +412,22 @@ def _newton(F: Callable[[Array], Array], jac: Callable[[Array, Array], Array], z
             return z, False, its
         if np.max(np.abs(Fz)) <= ftol:
             return z, True, its
-        if time.monotonic() > deadline:
+        if time.process_time() > deadline:
             return z, False, its
         if J is None:
             J = jac(z, Fz)
             fresh = True
+            if not np.all(np.isfinite(J)):
+                return z, False, its
         try:
             step = np.linalg.solve(J, -Fz)
+            if not np.all(np.isfinite(step)):
+                raise np.linalg.LinAlgError("non-finite step")
         except np.linalg.LinAlgError:
-            step = np.linalg.lstsq(J, -Fz, rcond=None)[0]
-        if not np.all(np.isfinite(step)):
-            step = np.linalg.lstsq(J, -Fz, rcond=None)[0]
+            try:
+                step = np.linalg.lstsq(J, -Fz, rcond=None)[0]
+            except np.linalg.LinAlgError:
+                return z, False, its
         norm0 = float(np.linalg.norm(Fz))
         t = 1.0
         accepted = False
@@ -446,7 +526,7 @@ class _Smoothed:
         Ms, ds, cs, nus = [], [], [], []
         for i in range(m.N):
             lam = _lam_of(z[self.lam_idx[i]], m.sc) if m.pooled else None
-            M, d = m.stage_matrix(i, V[i], lam)
+            M, d = m.stage_matrix(i, V[i], lam, tau * m.sc)
             Ms.append(M)
             ds.append(d if d is not None else np.zeros(0))
             cs.append(np.einsum("sab,sa->sb", M, pol[i]))
@@ -459,6 +539,15 @@ class _Smoothed:
         return pol, Ms, ds, qs, Ds, lams, gs
 
     def H(self, w: Array) -> Array:
+        """The residual at w = (z, log τ); NaN where it is undefined (Newton's line search then backs off)."""
+        if not np.all(np.isfinite(w)) or not -32.0 < w[-1] < 50.0:  # τ within (1e-14, e^50)
+            return np.full(self.D, np.nan)
+        try:
+            return self._H(w)
+        except ValueError:  # a non-finite cost from an overshooting iterate, refused by worst_case
+            return np.full(self.D, np.nan)
+
+    def _H(self, w: Array) -> Array:
         tau = math.exp(float(w[-1]))
         z = w[:-1]
         m = self.m
@@ -477,6 +566,38 @@ class _Smoothed:
                 val = val - _lam_of(z[self.lam_idx[i]], m.sc) * m.rho_env
             out[self.V_idx[i]] = z[self.V_idx[i]] - val / m.sc
         return out
+
+    def solve_lambda(self, z: Array, tau: float) -> None:
+        """Set the pooled ℓ entries of z to the roots of their equations at z's policy and values (bisection in ℓ
+        over [ℓ_min, log 1e6], vectorised over states: the budget spent is nonincreasing in λ); a start for
+        Newton's method, whose log-form equation is flat where λ is far below its root."""
+        m = self.m
+        pol = self.policy(z, tau)
+        V = z[self.V_idx] * m.sc
+        nus = [m.views[i].joint_other(pol) for i in range(m.N)]
+        lo = np.full((m.N, m.S), _ELL_MIN)
+        hi = np.full((m.N, m.S), math.log(1e6))
+
+        def spent(ell: Array) -> Array:
+            out = np.empty((m.N, m.S))
+            cs, ds = [], []
+            for i in range(m.N):
+                M, d = m.stage_matrix(i, V[i], _lam_of(ell[i], m.sc))
+                assert d is not None
+                cs.append(np.einsum("sab,sa->sb", M, pol[i]))
+                ds.append(d)
+            nat = m.nature_many(cs, nus, tau * m.sc, "bisect")
+            for i in range(m.N):
+                out[i] = np.einsum("sa,sab,sb->s", pol[i], ds[i], nat[i][0])
+            return out
+
+        slack = spent(lo) <= m.rho_env
+        for _ in range(45):
+            mid = 0.5 * (lo + hi)
+            above = spent(mid) > m.rho_env
+            lo = np.where(above, mid, lo)
+            hi = np.where(above, hi, mid)
+        z[self.lam_idx] = np.where(slack, _ELL_MIN, 0.5 * (lo + hi))
 
     def steps(self, w: Array) -> Array:
         tau = math.exp(float(w[-1]))
@@ -593,8 +714,17 @@ class _Exact:
         return pol, Ms, ds, qs, gs
 
     def F(self, z: Array) -> Array:
+        """The residual at z; NaN where it is undefined (Newton's line search then backs off)."""
+        if not np.all(np.isfinite(z)):
+            return np.full(self.D, np.nan)
+        try:
+            return self._F(z)
+        except ValueError:  # a non-finite cost from an overshooting iterate, refused by worst_case
+            return np.full(self.D, np.nan)
+
+    def _F(self, z: Array) -> Array:
         m = self.m
-        if any(np.any(p < -1e-9) for p in self.policy(z)):
+        if any(np.any(p < -0.5) for p in self.policy(z)):  # negative weights are repaired by check()
             return np.full(self.D, np.nan)
         pol, Ms, ds, qs, gs = self.parts(z)
         out = np.empty(self.D)
@@ -626,35 +756,66 @@ class _Exact:
         J, _ = _jacobian(self.F, z, Fz, self.pattern, h)
         return J
 
-    def valid(self, z: Array) -> tuple[list[Array], bool]:
-        """The policy at z and whether z is a stage saddle point at every (i, s) (see the module docstring)."""
+    def check(self, z: Array) -> tuple[list[Array], bool, list[NDArray[np.bool_]], list[NDArray[np.bool_] | None]]:
+        """Whether z is a stage saddle point at every (i, s) (see the module docstring), the policy at z, and the
+        supports and faces repaired where it is not (one pivot per offending (i, s), as in an active-set method:
+        a negative weight leaves its support, the best improving action or the cheapest outside column joins, a
+        face whose mix leaves the ball becomes binding)."""
         m = self.m
-        pol, Ms, _, qs, gs = self.parts(z)
-        ok = all(np.all(p >= -1e-10) for p in pol) and all(np.all(q >= -1e-10) for q in qs)
-        pol = [np.clip(p, 0.0, None) / np.clip(p, 0.0, None).sum(axis=1, keepdims=True) for p in pol]
-        if not ok:
-            return pol, False
+        raw, Ms, _, qs, gs = self.parts(z)
+        pol = [np.clip(p, 0.0, None) / np.clip(p, 0.0, None).sum(axis=1, keepdims=True) for p in raw]
         atol = 1e-9 * m.sc
+        sup = [np.zeros((m.S, a), dtype=bool) for a in m.counts]
+        faces: list[NDArray[np.bool_] | None] = []
+        ok = True
+        for i in range(m.N):
+            for s in range(m.S):
+                sup[i][s, self.sup[i][s]] = True
+            fc = None if m.rho_int is None else np.zeros((m.S, m.n_other[i]), dtype=bool)
+            if fc is not None:
+                for s in range(m.S):
+                    f = self.face[i][s]
+                    if f is not None:
+                        fc[s, f] = True
+            faces.append(fc)
         for i in range(m.N):
             g = gs[i]
             v = np.sum(pol[i] * g, axis=1)
-            if np.any(g > v[:, None] + atol):
-                return pol, False
-            if m.rho_int is None:
-                continue
             nu = m.views[i].joint_other(pol)
             c = np.einsum("sab,sa->sb", Ms[i], pol[i])
             for s in range(m.S):
-                f = self.face[i][s]
-                if f is None:
+                x = raw[i][s]
+                if np.any(x < -1e-10):
+                    ok = False
+                    if sup[i][s].sum() > 1:
+                        sup[i][s, int(np.argmin(x))] = False
                     continue
-                q = np.clip(qs[i][s], 0.0, None)
-                if not bool(in_set(q, nu[s], m.rho_int, m.spec.family, atol=1e-9)):
-                    return pol, False
+                gain = np.where(sup[i][s], -np.inf, g[s] - v[s])
+                if np.max(gain) > atol:
+                    ok = False
+                    sup[i][s, int(np.argmax(gain))] = True
+                f = self.face[i][s]
+                fc = faces[i]
+                if f is None or fc is None:
+                    continue
+                q = qs[i][s]
+                if np.any(q < -1e-10):
+                    ok = False
+                    if fc[s].sum() > 1:
+                        fc[s, int(np.argmin(np.where(fc[s], q, np.inf)))] = False
+                    continue
+                qc = np.clip(q, 0.0, None)
+                assert m.rho_int is not None
+                if not bool(in_set(qc, nu[s], m.rho_int, m.spec.family, atol=1e-9)):
+                    ok = False
+                    fc[s] = False  # the face's mix leaves the ball: nature's constraint binds here
+                    continue
                 mb = m.base(nu[s:s + 1])[0] > 0
-                if np.any(c[s][mb] < float(c[s] @ q) - atol):
-                    return pol, False
-        return pol, True
+                cheaper = np.where(mb & ~fc[s], c[s] - float(c[s] @ qc), np.inf)
+                if np.min(cheaper) < -atol:
+                    ok = False
+                    fc[s, int(np.argmin(cheaper))] = True
+        return pol, ok, sup, faces
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -685,38 +846,43 @@ class _Search:
 
 
 def _tighten(model: _Model, sm: _Smoothed, w: Array, search: _Search) -> bool:
-    """Read supports and nature's faces off the path point w; solve the exact conditions; certify."""
+    """Read supports and nature's faces off the path point w; solve the exact conditions, repairing supports and
+    faces a few times where the solution is not a saddle point; certify the first that is."""
     tau = math.exp(float(w[-1]))
     z = w[:-1]
-    pol, _, _, qs, _, lams, _ = sm.parts(z, tau)
-    V = z[sm.V_idx]
-    lam = z[sm.lam_idx] if model.pooled else None
+    pol0, _, _, qs0, _, lams, _ = sm.parts(z, tau)
+    V0 = z[sm.V_idx]
+    lam0 = z[sm.lam_idx] if model.pooled else None
     for thr in _THRESHOLDS:
-        supports = [p >= thr * p.max(axis=1, keepdims=True) for p in pol]
+        supports = [p >= thr * p.max(axis=1, keepdims=True) for p in pol0]
         faces: list[NDArray[np.bool_] | None] = []
         for i in range(model.N):
             if model.rho_int is None:
                 faces.append(None)
                 continue
             slack = lams[i] <= 0.0
-            fc = (qs[i] >= thr * qs[i].max(axis=1, keepdims=True)) & slack[:, None]
-            faces.append(fc)
-        key = b"".join(s.tobytes() for s in supports) + b"|" + b"".join(
-            b"-" if f is None else f.tobytes() for f in faces)
-        if key in search.tried:
-            continue
-        search.tried.add(key)
-        ex = _Exact(model, supports, faces)
-        z0 = ex.pack(pol, qs, V, lam)
-        zt, ok, its = _newton(ex.F, ex.jac, z0, 15, 1e-13, search.deadline)
-        search.iterations += its
-        if not ok:
-            continue
-        tight, valid = ex.valid(zt)
-        if not valid:
-            continue
-        if search.offer(tight):
-            return True
+            faces.append((qs0[i] >= thr * qs0[i].max(axis=1, keepdims=True)) & slack[:, None])
+        pol, qs, V, lam = pol0, qs0, V0, lam0
+        for _ in range(_REPAIRS + 1):
+            key = b"".join(sp.tobytes() for sp in supports) + b"|" + b"".join(
+                b"-" if f is None else f.tobytes() for f in faces)
+            if key in search.tried:
+                break
+            search.tried.add(key)
+            ex = _Exact(model, supports, faces)
+            zt, ok, its = _newton(ex.F, ex.jac, ex.pack(pol, qs, V, lam), 15, 1e-13, search.deadline)
+            search.iterations += its
+            if not ok:
+                break
+            tight, valid, supports, faces = ex.check(zt)
+            if valid:
+                if search.offer(tight):
+                    return True
+                break
+            # start the repaired system from this solution
+            _, _, _, qs, _ = ex.parts(zt)
+            pol, V = tight, zt[ex.V_idx]
+            lam = zt[ex.lam_idx] if model.pooled else None
     return False
 
 
@@ -732,10 +898,13 @@ def _follow(model: _Model, search: _Search, seed: int, max_iter: int) -> tuple[b
     mu = math.log(_TAU_START)
     # start: the prior's logit response at τ = 10; V from a few fixed-point sweeps of the smoothed system
     z = np.zeros(sm.D)
-    for _ in range(3):
-        w = np.append(z, mu)
-        r = sm.H(w)
-        z = z - r  # H = z − (…): one Picard sweep per round
+    for k in range(30 if model.pooled else 3):
+        if model.pooled and k % 3 == 0:
+            sm.solve_lambda(z, _TAU_START)
+        r = sm.H(np.append(z, mu))
+        if model.pooled:
+            r[sm.lam_idx] = 0.0
+        z = z - r  # H = z − (…) in the y and V rows: one Picard sweep per round
     z, ok, its = _newton(lambda v: sm.H(np.append(v, mu)),
                          lambda v, Hv: sm.jac(np.append(v, mu), Hv)[:, :-1], z, 40, 1e-12, search.deadline)
     search.iterations += its
@@ -748,10 +917,10 @@ def _follow(model: _Model, search: _Search, seed: int, max_iter: int) -> tuple[b
     step, step_max, step_min = 0.5, 3.0, 1e-5
     path_its = 0
     while True:
-        if time.monotonic() > search.deadline:
+        if time.process_time() > search.deadline:
             return False, last, f"time budget spent (reached tau = {math.exp(w[-1]):.2g})"
         if path_its >= max_iter:
-            return False, last, f"iteration budget spent (reached tau = {math.exp(w[-1]):.2g})"
+            return False, last, f"step budget spent (reached tau = {math.exp(w[-1]):.2g})"
         wp = w + step * t_dir
 
         def G(v: Array, wp: Array = wp, t_dir: Array = t_dir) -> Array:
@@ -762,7 +931,7 @@ def _follow(model: _Model, search: _Search, seed: int, max_iter: int) -> tuple[b
 
         wn, ok, its = _newton(G, GJ, wp, 8, 1e-9, search.deadline)
         search.iterations += its
-        path_its += its
+        path_its += 1
         if not ok or abs(wn[-1] - w[-1]) > 3.0:
             step *= 0.5
             if step < step_min:
@@ -786,9 +955,9 @@ def solve_tracing(
     spec: UncertaintySpec,
     *,
     tol: float = 1e-6,
-    max_iter: int = 2000,
+    max_iter: int = 500,
     seed: int = 0,
-    time_limit: float = 45.0,
+    time_limit: float = 40.0,
     max_paths: int = 4,
 ) -> TracingResult:
     """An ARE of ``game`` under ``spec`` by the smoothed tracing homotopy and exact tightening (module docstring).
@@ -797,10 +966,11 @@ def solve_tracing(
         game: N ≥ 2 agents.
         spec: ``rectangular`` or ``pooled`` (or ``sequential`` with a source off), ``perturb_own`` off.
         tol: the certificate's total below which a candidate is accepted.
-        max_iter: Newton iterations per path.
+        max_iter: predictor-corrector steps per path (accepted or not).
         seed: the first path's prior (0: uniform; k > 0: Dirichlet(1) from ``default_rng(k)``); further paths use
             seed + 1, seed + 2, ... while time is left.
-        time_limit: wall-clock seconds for the whole call (the certificate of the last candidate excluded).
+        time_limit: CPU seconds (``time.process_time``: the machine may be shared) for the whole call; the
+            certificate of a candidate found just before the limit may run past it.
         max_paths: at most this many paths.
 
     Returns:
@@ -818,12 +988,12 @@ def solve_tracing(
     if isinstance(max_paths, bool) or not isinstance(max_paths, int) or max_paths < 1:
         raise ValueError(f"max_paths: must be an integer >= 1, got {max_paths!r}")
     model = _Model(game, spec)
-    search = _Search(game, spec, tol, time.monotonic() + time_limit)
+    search = _Search(game, spec, tol, time.process_time() + time_limit)
     why = ""
     last: list[Array] = [np.full((game.n_states, a), 1.0 / a) for a in game.action_counts]
     paths = 0
     for k in range(max_paths):
-        if time.monotonic() > search.deadline:
+        if time.process_time() > search.deadline:
             break
         paths += 1
         ok, last, why = _follow(model, search, seed + k, max_iter)

@@ -226,7 +226,7 @@ def test_nominal_bimatrix_games_reproduce_the_unique_nash_equilibrium(seed: int)
     eqs = list(nashpy.Game(A, B).support_enumeration())
     assert len(eqs) == 1  # chosen so: a unique equilibrium (seeds 5 and 10 mixed, seed 0 pure)
     res = solve_are(builtin.matrix_game(np.stack([A, B]), gamma=0.5), UncertaintySpec.nominal())
-    assert res.converged and res.method == "homotopy"
+    assert res.converged and res.method == "tracing"
     np.testing.assert_allclose(res.policy[0][0], eqs[0][0], atol=1e-8)
     np.testing.assert_allclose(res.policy[1][0], eqs[0][1], atol=1e-8)
 
@@ -304,7 +304,7 @@ def test_minimax_is_exact_without_the_environment_and_honest_with_it() -> None:
 def test_general_method_on_a_robust_markov_game() -> None:
     g = builtin.make("two_state", gamma=0.8)
     res = solve_are(g, ROBUST)
-    assert res.converged and res.method == "homotopy"
+    assert res.converged and res.method == "tracing"
     assert res.exploitability.certified and res.exploitability.total <= 1e-6
     again = robust_exploitability(g, res.policy, ROBUST)
     np.testing.assert_allclose(again.total, res.exploitability.total, atol=1e-8)
@@ -314,7 +314,7 @@ def test_a_stalled_search_says_converged_false() -> None:
     rng = np.random.default_rng(0)
     A, B = rng.normal(size=(3, 3)), rng.normal(size=(3, 3))
     res = solve_are(builtin.matrix_game(np.stack([A, B]), gamma=0.9), UncertaintySpec("kl", 0.3, None),
-                    max_iter=20)
+                    method="homotopy", max_iter=20)
     assert not res.converged and "Not converged" in res.message
     assert res.exploitability.total > 1e-6
 
