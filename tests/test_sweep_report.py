@@ -1,6 +1,7 @@
 """``are-ref report`` on synthetic sweep folders with known values: Table 1's means and standard deviations
-(sample std, ddof=1, checked against the formula), bold best per column, the CSVs, the figures, and figures
-skipped with a note when their data are absent."""
+(sample std, ddof=1, checked against the formula) of the role metric ``eval/table1``, bold best per column, the
+CSVs, the evaluation curves with their 95 % t-intervals, the figures, and figures skipped with a note when their
+data are absent."""
 
 from __future__ import annotations
 
@@ -58,16 +59,18 @@ def _write_run(
 
 
 def _rows(final: float, episodes: int = 6, *, entropy: tuple[float, float] | None = None) -> list[dict[str, Any]]:
-    """Training rows (return = episode/10 + final) and two evaluations, the last equal to ``final``."""
+    """Training rows (return = episode/10 + final + 50, not what the report shows) and an evaluation every 2
+    episodes: ``eval/table1`` = final + (ep − episodes)/10, the last equal to ``final``; ``eval/return`` (all
+    agents' mean) = that − 100, which Table 1 must not show."""
     rows: list[dict[str, Any]] = []
     for ep in range(1, episodes + 1):
-        row: dict[str, Any] = {"episode": ep, "charts/episodic_return": ep / 10 + final, "losses/critic_0": 0.1}
+        row: dict[str, Any] = {"episode": ep, "charts/episodic_return": ep / 10 + final + 50, "losses/critic_0": 0.1}
         if entropy:
             row["entropy/interaction"], row["entropy/environment"] = entropy
         rows.append(row)
-        if ep == episodes // 2:
-            rows.append({"episode": ep, "eval/return": final - 100.0})  # an earlier evaluation, not the final one
-    rows.append({"episode": episodes, "eval/return": final})
+        if ep % 2 == 0:
+            value = final + (ep - episodes) / 10
+            rows.append({"episode": ep, "eval/table1": value, "eval/return": value - 100.0})
     return rows
 
 
@@ -130,17 +133,25 @@ def test_population_std_with_ddof_0(tmp_path: Path) -> None:
     assert "ddof=0" in res.report.read_text()
 
 
+T_975_2 = 4.302652729911275  # Student-t 0.975 quantile, 2 degrees of freedom (printed tables: 4.303)
+
+
 def test_curves_csv_and_pngs(tmp_path: Path) -> None:
+    """The curves are the evaluation rows (episodes 2, 4, 6), not the training returns, with a t-interval."""
     _table_sweep(tmp_path)
     res = build_report(tmp_path, tmp_path / "rep", smooth=2)
     with (tmp_path / "rep" / "curves.csv").open() as fh:
         rows = [r for r in csv.DictReader(fh) if (r["env"], r["algo"], r["noise"]) == ("simple_push", "are_ac", "mid")]
-    assert [float(r["episode"]) for r in rows] == [1, 2, 3, 4, 5, 6]
-    # episode 3, smoothed over episodes 2-3: per seed 0.25 + final(seed); mean over seeds, sample std of finals
+    assert [float(r["episode"]) for r in rows] == [2, 4, 6]
+    # episode 4, smoothed over the evaluations at 2 and 4: per seed final − 0.3; mean and spread over seeds
     finals = [3.0 + o for o in OFFSETS]
-    r3 = rows[2]
-    assert float(r3["mean"]) == pytest.approx(0.25 + sum(finals) / 3)
-    assert float(r3["std"]) == pytest.approx(_sample_std(finals))
+    r4 = rows[1]
+    mean = sum(finals) / 3 - 0.3
+    half = T_975_2 * _sample_std(finals) / math.sqrt(3)
+    assert float(r4["mean"]) == pytest.approx(mean)
+    assert float(r4["std"]) == pytest.approx(_sample_std(finals))
+    assert float(r4["ci95_low"]) == pytest.approx(mean - half) and float(r4["ci95_high"]) == pytest.approx(mean + half)
+    assert "95 % t-interval" in res.report.read_text()
     for name in res.figures:
         png = tmp_path / "rep" / name
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -164,7 +175,7 @@ def _full_sweep(root: Path) -> None:
     for algo in ("are_ac", "rmaddpg", "m3ddpg", "maddpg", "gum", "eom", "iom"):
         for noise in ("mid", "high"):
             for seed in SEEDS:
-                p = {"env": "simple_spread", "algo": algo, "noise": noise, "seed": seed}
+                p: dict[str, Any] = {"env": "simple_spread", "algo": algo, "noise": noise, "seed": seed}
                 _write_run(root, f"cn-{algo}-{noise}-{seed}", p, _rows(len(algo) + seed / 1000))
     for env in ("halfcheetah_2x3", "swimmer_2x1"):
         for seed in SEEDS:
@@ -204,21 +215,25 @@ def test_every_figure_when_the_data_are_there(tmp_path: Path) -> None:
 def test_final_return_rules(tmp_path: Path) -> None:
     _write_run(tmp_path, "r", {"env": "simple_spread", "algo": "are_ac", "seed": 1}, _rows(4.0))
     m = read_metrics(tmp_path / "runs" / "r" / "metrics.csv")
-    assert final_return(m) == FinalReturn(4.0, "last evaluation in metrics.csv")
+    assert final_return(m) == FinalReturn(4.0, "last evaluation in metrics.csv")  # eval/table1
+    assert final_return(m, "eval/return") == FinalReturn(-96.0, "last evaluation in metrics.csv")
     assert final_return(m, recorded=5.0) == FinalReturn(5.0, "final evaluation")
-    assert final_return(m, "charts/episodic_return", recorded=5.0).value == pytest.approx(4.6)
+    assert final_return(m, "charts/episodic_return").value == pytest.approx(54.6)
     no_eval = {k: v for k, v in m.items() if k != "eval/return"}
-    fr = final_return(no_eval)
-    assert fr.fell_back and fr.value == pytest.approx(4.0 + sum(range(1, 7)) / 60)  # mean of the (only 6) returns
+    fr = final_return(no_eval, "eval/return")
+    assert fr.fell_back and fr.value == pytest.approx(54.0 + sum(range(1, 7)) / 60)  # mean of the (only 6) returns
     assert math.isnan(final_return({}).value)
+    assert math.isnan(final_return({"charts/episodic_return": m["charts/episodic_return"]}).value)  # no twin
     # deep.train's final evaluation (DONE.json summary, else result.json) takes precedence in the tables
-    (tmp_path / "runs" / "r" / "result.json").write_text(json.dumps({"final_eval": {"eval/return": 7.5}}))
+    (tmp_path / "runs" / "r" / "result.json").write_text(
+        json.dumps({"final_eval": {"eval/table1": 7.5, "eval/return": -1.0}})
+    )
     res = build_report(tmp_path, tmp_path / "rep")
     assert res.csvs == ("table1.csv", "returns_by_radius.csv", "curves.csv")  # run r has no noise level
     assert res.table.cells == {}
     with (tmp_path / "rep" / "returns_by_radius.csv").open() as fh:
         assert float(next(csv.DictReader(fh))["mean"]) == 7.5
-    (tmp_path / "runs" / "r" / "DONE.json").write_text(json.dumps({"summary": {"final_eval": {"eval/return": 9.5}}}))
+    (tmp_path / "runs" / "r" / "DONE.json").write_text(json.dumps({"summary": {"final_eval": {"eval/table1": 9.5}}}))
     build_report(tmp_path, tmp_path / "rep")
     with (tmp_path / "rep" / "returns_by_radius.csv").open() as fh:
         assert float(next(csv.DictReader(fh))["mean"]) == 9.5
@@ -262,3 +277,20 @@ def test_decomposition_runs_give_figs_6_and_7(tmp_path: Path) -> None:
     assert f"| Predator-Prey | environmental noise | 1.5 | 0 | 0.600 ± {std:.3f} | 3.100 ± {std:.3f} | 2 |" in md
     assert f"| Predator-Prey | interaction noise | 0 | 1.5 | 1.600 ± {std:.3f} | 1.100 ± {std:.3f} | 2 |" in md
     assert any(n.startswith("Table 1 skipped") for n in res.skipped)  # no training run in this sweep
+
+
+def test_table1_from_training_rows_through_the_roles(tmp_path: Path) -> None:
+    """A run that never evaluated: Table 1 falls back to the role metric of its last 10 training episodes,
+    computed from the per-agent returns and lengths (Predator-Prey: the 3 good agents' mean, per step)."""
+    rows = []
+    for ep in range(1, 13):
+        good = [-float(ep), -2.0 * ep, -3.0 * ep]  # mean over the good agents: −2·ep
+        rows.append({"episode": ep, "charts/episodic_return": 99.0, "charts/episode_length": 50,
+                     "charts/episodic_return_0": 10.0 * ep, **{f"charts/episodic_return_{i + 1}": g
+                                                              for i, g in enumerate(good)}})
+    _write_run(tmp_path, "tag", {"env": "simple_tag", "algo": "maddpg", "noise": "mid", "seed": 1}, rows)
+    res = build_report(tmp_path, tmp_path / "rep")
+    cell = res.table.cell("maddpg", "simple_tag", "mid")
+    assert cell.n == 1 and cell.mean == pytest.approx(sum(-2.0 * ep / 50 for ep in range(3, 13)) / 10)
+    assert res.table.fallbacks == 1
+    assert "1 run(s) had no `eval/table1`" in res.report.read_text()

@@ -68,8 +68,11 @@ def add_report_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("sweep_dir", help="a sweep folder (the --out of are-ref sweep)")
     p.add_argument("--out", help="folder for report.md, table1.csv, curves.csv and figures (default: SWEEP_DIR/report)")
     p.add_argument("--ddof", type=int, default=1, help="delta degrees of freedom of the std over seeds (default: 1)")
-    p.add_argument("--smooth", type=int, default=1, help="trailing moving average of learning curves, in episodes")
-    p.add_argument("--metric", default="eval/return", help="column of the final return (default: eval/return)")
+    p.add_argument("--smooth", type=int, default=1,
+                   help="trailing moving average of the evaluation curves, in evaluations")
+    p.add_argument("--metric", default="eval/table1",
+                   help="metrics.csv column of Table 1 and the curves (default: eval/table1, the role return of "
+                        "deep/envs/roles.py)")
     p.set_defaults(func=run_report_cmd)
     return p
 

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from are_ref.io import markdown_table, write_atomic
-from deep.sweep.results import RunRecord
+from deep.sweep.results import TABLE1_COLUMN, RunRecord
 from deep.sweep.tables import (
     ABLATION_ALGOS,
     CONDITIONS,
@@ -68,21 +68,31 @@ def _save(fig: Any, path: Path) -> None:
     write_atomic(path, buf.getvalue())
 
 
+def _ylabel(column: str) -> str:
+    """The y label of a curve of ``column``."""
+    if column == TABLE1_COLUMN:
+        return "evaluation return (Table 1's metric)"
+    return column
+
+
 def _plot_curves(panels: Sequence[tuple[str, Sequence[Curve]]], path: Path, title: str) -> None:
+    """Each panel's curves: the mean over seeds and its 95 % t-interval as a band (none for one seed)."""
     plt = _pyplot()
     n = len(panels)
     cols = min(n, 4)
     rows = math.ceil(n / cols)
     fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.2 * rows), squeeze=False)
     for ax, (name, curves) in zip(axes.flat, panels, strict=False):
+        ylabel = "return"
         for c in curves:
             color = _COLORS.get(c.algo)
             ax.plot(c.episodes, c.mean, label=f"{algo_label(c.algo)} (n={c.n})", color=color, lw=1.4)
-            if np.isfinite(c.std).any():
-                ax.fill_between(c.episodes, c.mean - c.std, c.mean + c.std, color=color, alpha=0.2, lw=0)
+            if np.isfinite(c.ci).any():
+                ax.fill_between(c.episodes, c.mean - c.ci, c.mean + c.ci, color=color, alpha=0.2, lw=0)
+            ylabel = _ylabel(c.column)
         ax.set_title(name, fontsize=10)
-        ax.set_xlabel("episode")
-        ax.set_ylabel("episodic return")
+        ax.set_xlabel("training episode")
+        ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
     for ax in list(axes.flat)[n:]:
@@ -116,7 +126,8 @@ def _bars(ax: Any, groups: Sequence[str], series: Sequence[tuple[str, Sequence[C
 
 def curve_figures(curves: Sequence[Curve], out: Path, figures: list[str], skipped: list[str], md: list[str]) -> None:
     """Figs. 2–4 (ARE-AC and the baselines on the MuJoCo tasks and cooperative navigation) and one figure of
-    every algorithm per environment."""
+    every algorithm per environment, from the evaluation curves of :func:`deep.sweep.tables.learning_curves`
+    (mean over seeds, 95 % t-interval band)."""
     by: dict[tuple[str, str], list[Curve]] = {}
     for c in curves:
         by.setdefault((c.env, c.noise), []).append(c)
@@ -128,19 +139,19 @@ def curve_figures(curves: Sequence[Curve], out: Path, figures: list[str], skippe
     specs = [
         (
             "fig2_mujoco_mid.png",
-            "Fig. 2: accumulated reward under mid-level noise, multi-agent MuJoCo",
+            "Fig. 2: evaluation return under mid-level noise, multi-agent MuJoCo",
             [(env_label(e), main_only(by.get((e, "mid"), []))) for e in MUJOCO_ENVS],
             f"{mujoco} at noise=mid (configs/mujoco.toml)",
         ),
         (
             "fig3_mujoco_high.png",
-            "Fig. 3: accumulated reward under high-level noise, multi-agent MuJoCo",
+            "Fig. 3: evaluation return under high-level noise, multi-agent MuJoCo",
             [(env_label(e), main_only(by.get((e, "high"), []))) for e in MUJOCO_ENVS],
             f"{mujoco} at noise=high (configs/mujoco.toml)",
         ),
         (
             "fig4_coop_nav.png",
-            "Fig. 4: cumulative reward in Cooperative Navigation, mid and high noise",
+            "Fig. 4: evaluation return in Cooperative Navigation, mid and high noise",
             [(f"Cooperative Navigation · {n}", main_only(by.get(("simple_spread", n), []))) for n in ("mid", "high")],
             "simple_spread at noise=mid or high (configs/coop_nav.toml)",
         ),
@@ -154,7 +165,7 @@ def curve_figures(curves: Sequence[Curve], out: Path, figures: list[str], skippe
             figures.append(name)
             md += [f"### {fig_name}", "", f"![{title}]({name})", ""]
         else:
-            note = f"{fig_name} skipped: no learning curve of ARE-AC or a baseline on {needs} in this sweep."
+            note = f"{fig_name} skipped: no evaluation curve of ARE-AC or a baseline on {needs} in this sweep."
             skipped.append(note)
             md += [f"_{note}_", ""]
     md += ["### Every environment, every algorithm", ""]
@@ -166,7 +177,7 @@ def curve_figures(curves: Sequence[Curve], out: Path, figures: list[str], skippe
             if e == env
         ]
         name = f"curves_{_slug(env)}.png"
-        _plot_curves(panels, out / name, f"Learning curves: {env_label(env)} (mean ± std over seeds)")
+        _plot_curves(panels, out / name, f"Evaluation curves: {env_label(env)} (mean, 95 % t-interval over seeds)")
         figures.append(name)
         md += [f"![learning curves {env}]({name})", ""]
 

@@ -6,18 +6,28 @@ written by ``deep.train`` (one row per episode or evaluation; blank cells where 
 
 Definitions (what every number of the report is)
 ------------------------------------------------
-- *Final evaluation return* of a run: the ``eval/return`` of deep.train's evaluation after the last episode
-  (``final_eval`` in DONE.json's summary or in ``result.json``), else the last ``eval/return`` in its
-  ``metrics.csv``. A run with neither falls back to the mean ``charts/episodic_return`` of its last 10
-  episodes, and the report counts such runs. Cells of Table 1 are mean ± std of it over the seeds of
+- *Table 1's metric* (``eval/table1``, :mod:`deep.envs.roles`): the return of the task's documented role —
+  Keep-Away the adversary, Physical Deception and Predator-Prey the good agents, Multiwalker the walkers — mean
+  over the role's agents, per step (the episode's return over its length), mean over the evaluation episodes;
+  on the other environments all agents' per-episode return. ``--metric`` picks another column
+  (``eval/return``: the mean over all agents, per episode; ``eval/return/<role>``).
+- *Final evaluation return* of a run: the metric of deep.train's evaluation after the last episode
+  (``final_eval`` in DONE.json's summary or in ``result.json``), else its last value in ``metrics.csv``. A run
+  with neither falls back to the mean of the metric's training twin over its last 10 episodes
+  (``charts/table1``, computed from the per-agent training returns, or ``charts/episodic_return``), and the
+  report counts such runs. Cells of Table 1 are mean ± std of it over the seeds of
   (algorithm, environment, noise level), with std the sample standard deviation (``ddof=1``, the default;
   ``--ddof 0`` for the population one); a cell with one seed shows its mean only. Higher is better: the best
   mean of each column is in bold (ties: all). Runs that set radii instead of a level get the same table by
   radii (``returns_by_radius.csv``).
 - *Noise* of a run: its ``noise`` level (low/mid/high = ρ 0.1/0.5/1.5, Appendix B.2), or its radii
   ``rho_env``/``rho_int`` (a radius not given is the source off, plotted as 0).
-- *Learning curve* (Figs. 2–4): ``charts/episodic_return`` against ``episode``, smoothed per seed by a trailing
-  moving average of ``smooth`` episodes, then mean ± std (same ddof) over seeds at the episodes all seeds have.
+- *Learning curve* (Figs. 2–4): the metric of the periodic evaluations (``eval/table1`` rows of metrics.csv:
+  the same injected noise for every algorithm, no exploration and no learner's own adversary) against the
+  training episode, smoothed per seed by a trailing moving average of ``smooth`` evaluations, then over the seeds
+  at the episodes all seeds have: the mean, and as its band the 95 % Student-t interval of the mean
+  (t_{0.975, n−1} · s / √n, s the sample std; none for one seed). ``curves.csv`` has the mean, the std (same ddof
+  as Table 1) and the interval.
 - *Ablation* (Fig. 5): final evaluation return of ARE-AC, GUM, EOM, IOM per environment and noise level.
 - *Noise scaling* (Fig. 8): in each group of runs (a grid's ``group``) where exactly one radius varies and the
   other is fixed, final return against the varying radius (8a: ρ_env, 8b: ρ_int).
@@ -49,8 +59,8 @@ from typing import Any
 
 from are_ref.io import write_atomic
 from deep.sweep.figures import ablation_figure, curve_figures, decomposition_figures, noise_scaling_figure
-from deep.sweep.results import CURVE_COLUMN, EVAL_COLUMN, FinalReturn, RunRecord, final_return, load_runs, read_metrics
-from deep.sweep.tables import ALGO_LABELS, ENV_LABELS, CellStat, Curve, Table, learning_curves, table1
+from deep.sweep.results import TABLE1_COLUMN, FinalReturn, RunRecord, final_return, load_runs, read_metrics
+from deep.sweep.tables import ALGO_LABELS, CURVE_LEVEL, ENV_LABELS, CellStat, Curve, Table, learning_curves, table1
 
 __all__ = [
     "ALGO_LABELS",
@@ -96,7 +106,7 @@ def build_report(
     *,
     ddof: int = 1,
     smooth: int = 1,
-    metric: str = EVAL_COLUMN,
+    metric: str = TABLE1_COLUMN,
 ) -> ReportResult:
     """Write ``report.md``, ``table1.csv``, ``curves.csv`` and the figures of a sweep into ``out``.
 
@@ -138,7 +148,14 @@ def build_report(
         "",
         f"Mean ± {std_name} over seeds of each run's final `{metric}` (deep.train's evaluation after the last"
         " episode, else the last one in metrics.csv), for the runs at a named noise level; best mean of each"
-        " column in bold.",
+        " column in bold."
+        + (
+            " `eval/table1` is the return of each task's documented role (Keep-Away: the adversary; Physical"
+            " Deception, Predator-Prey: the good agents; Multiwalker: the walkers), per step, mean over the role's"
+            " agents (deep/envs/roles.py); elsewhere all agents' return per episode."
+            if metric == TABLE1_COLUMN
+            else ""
+        ),
         "",
     ]
     if level_runs:
@@ -170,7 +187,7 @@ def build_report(
         csvs.append("returns_by_radius.csv")
     if fallbacks:
         md += [f"{fallbacks} run(s) had no `{metric}` and use the mean of their last 10 training returns.", ""]
-    curves = learning_curves(training, smooth=smooth, ddof=ddof)
+    curves = learning_curves(training, column=metric, smooth=smooth, ddof=ddof)
     curve_rows = [
         {
             "env": c.env,
@@ -179,17 +196,22 @@ def build_report(
             "episode": float(x),
             "mean": float(m),
             "std": float(s),
+            "ci95_low": float(m - h),
+            "ci95_high": float(m + h),
             "n_seeds": c.n,
         }
         for c in curves
-        for x, m, s in zip(c.episodes, c.mean, c.std, strict=True)
+        for x, m, s, h in zip(c.episodes, c.mean, c.std, c.ci, strict=True)
     ]
-    _write_csv(out_dir / "curves.csv", curve_rows, ["env", "noise", "algo", "episode", "mean", "std", "n_seeds"])
+    _write_csv(out_dir / "curves.csv", curve_rows,
+               ["env", "noise", "algo", "episode", "mean", "std", "ci95_low", "ci95_high", "n_seeds"])
     csvs.append("curves.csv")
     md += [
         "## Learning curves (Figs. 2–4)",
         "",
-        f"`{CURVE_COLUMN}` per episode, trailing mean over {smooth} episode(s) per seed, mean ± std over seeds.",
+        f"`{metric}` of the periodic evaluations (the same injected noise for every algorithm, no exploration, no"
+        f" learner's own adversary) against the training episode, trailing mean over {smooth} evaluation(s) per"
+        f" seed; line: mean over seeds, band: {100 * CURVE_LEVEL:g} % t-interval of the mean.",
         "",
     ]
     curve_figures(curves, out_dir, figures, skipped, md)

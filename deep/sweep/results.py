@@ -3,7 +3,8 @@
 Input: the done runs of a sweep (``runs/<id>/DONE.json``), each with its ``params.json`` and the ``metrics.csv``
 written by ``deep.train`` (one row per episode or evaluation; blank cells where a row lacks a column) or the
 ``decomposition.json`` written by ``deep.decomposition``. :func:`load_runs` reads them into :class:`RunRecord`
-values; :func:`final_return` is a run's final evaluation return (the definition is in :mod:`deep.sweep.report`).
+values; :func:`final_return` is a run's final value of a metric (Table 1's by default: ``eval/table1``, the
+role's return of :mod:`deep.envs.roles`; the definitions are in :mod:`deep.sweep.report`).
 The statistics over seeds are in :mod:`deep.sweep.tables`, the figures in :mod:`deep.sweep.figures`.
 """
 
@@ -20,11 +21,15 @@ from typing import Any
 import numpy as np
 
 from deep.envs import NOISE_LEVELS
+from deep.envs.roles import TABLE1_COLUMN, role_returns
 
 __all__ = [
     "CURVE_COLUMN",
     "ENTROPY_COLUMNS",
     "EVAL_COLUMN",
+    "TABLE1_COLUMN",
+    "TRAIN_TABLE1_COLUMN",
+    "TRAINING_TWIN",
     "FinalReturn",
     "RunRecord",
     "final_return",
@@ -32,11 +37,17 @@ __all__ = [
     "read_metrics",
 ]
 
-#: deep.train's evaluation return (Table 1's statistic), its training return (the learning curves), and the
-#: entropies training runs may log (Figs. 6–7).
+#: deep.train's evaluation return averaged over all agents, its training return, and the entropies training runs
+#: may log (Figs. 6–7). Table 1 and the learning curves use :data:`TABLE1_COLUMN` (``eval/table1``, the metric of
+#: :mod:`deep.envs.roles`).
 EVAL_COLUMN = "eval/return"
 CURVE_COLUMN = "charts/episodic_return"
 ENTROPY_COLUMNS = ("entropy/interaction", "entropy/environment")
+#: Table 1's metric of each training episode, derived at load time from the per-agent training returns
+#: (``charts/episodic_return_<i>``) and ``charts/episode_length`` by :func:`deep.envs.roles.role_returns`.
+TRAIN_TABLE1_COLUMN = "charts/table1"
+#: The training column that stands in for an evaluation metric a run never logged (:func:`final_return`).
+TRAINING_TWIN: dict[str, str] = {EVAL_COLUMN: CURVE_COLUMN, TABLE1_COLUMN: TRAIN_TABLE1_COLUMN}
 
 
 def read_metrics(path: Path) -> dict[str, np.ndarray]:
@@ -66,16 +77,17 @@ def _noise_radius(params: Mapping[str, Any], which: str) -> float:
 @dataclass(frozen=True)
 class RunRecord:
     """A done run: id, parameters, group, folder, metrics (column → float array, NaN for blanks; empty for a
-    decomposition run), the ``eval/return`` of deep.train's final evaluation when the run recorded one (DONE.json
-    or result.json), and a decomposition run's rows (ρ_env, ρ_int, H_int, H_env) from its ``decomposition.json``
-    (level none = ρ 0)."""
+    decomposition run; with :data:`TRAIN_TABLE1_COLUMN` derived when the per-agent training returns are there),
+    the scalars of deep.train's final evaluation when the run recorded one (DONE.json or result.json; column →
+    value, empty when none), and a decomposition run's rows (ρ_env, ρ_int, H_int, H_env) from its
+    ``decomposition.json`` (level none = ρ 0)."""
 
     run_id: str
     params: Mapping[str, Any]
     group: str | None
     path: Path
     metrics: Mapping[str, np.ndarray] = field(repr=False)
-    final_eval: float | None = None
+    final_eval: Mapping[str, float] = field(default_factory=dict)
     decomposition: tuple[tuple[float, float, float, float], ...] = ()
 
     @property
@@ -106,8 +118,9 @@ class RunRecord:
         return f"ρenv={self.rho_env:g} ρint={self.rho_int:g}"
 
 
-def _recorded_final(run_dir: Path) -> float | None:
-    """``final_eval["eval/return"]`` from the summary in DONE.json, else from deep.train's result.json."""
+def _recorded_final(run_dir: Path) -> dict[str, float]:
+    """The finite scalars of ``final_eval`` in the summary of DONE.json, else in deep.train's result.json ({}
+    when neither has one)."""
     for name, key in (("DONE.json", "summary"), ("result.json", None)):
         try:
             data = json.loads((run_dir / name).read_text(encoding="utf-8"))
@@ -116,10 +129,35 @@ def _recorded_final(run_dir: Path) -> float | None:
         if key is not None:
             data = data.get(key) if isinstance(data, dict) else None
         final = data.get("final_eval") if isinstance(data, dict) else None
-        value = final.get(EVAL_COLUMN) if isinstance(final, dict) else None
-        if isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value):
-            return float(value)
-    return None
+        if not isinstance(final, dict):
+            continue
+        values = {
+            str(k): float(v)
+            for k, v in final.items()
+            if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+        }
+        if values:
+            return values
+    return {}
+
+
+def _with_training_table1(env: str, metrics: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """``metrics`` with :data:`TRAIN_TABLE1_COLUMN` added: Table 1's metric of every training row that has the
+    per-agent returns and the length (NaN elsewhere); unchanged when the run logged none of them."""
+    prefix = CURVE_COLUMN + "_"
+    agents = sorted((int(k[len(prefix):]), k) for k in metrics if k.startswith(prefix) and k[len(prefix):].isdigit())
+    lengths = metrics.get("charts/episode_length")
+    if not agents or lengths is None or [i for i, _ in agents] != list(range(len(agents))):
+        return metrics
+    returns = np.stack([metrics[k] for _, k in agents], axis=1)
+    rows = np.isfinite(returns).all(axis=1) & np.isfinite(lengths) & (lengths >= 1)
+    out = np.full(lengths.shape, math.nan)
+    if rows.any():
+        try:
+            out[rows] = role_returns(env, returns[rows], lengths[rows]).metric
+        except ValueError:
+            return metrics
+    return {**metrics, TRAIN_TABLE1_COLUMN: out}
 
 
 def _decomposition_rows(path: Path) -> tuple[tuple[float, float, float, float], ...]:
@@ -164,6 +202,8 @@ def load_runs(sweep_dir: Path) -> tuple[list[RunRecord], list[str]]:
             no_metrics.append(rdir.name)
             continue
         metrics = read_metrics(rdir / "metrics.csv") if (rdir / "metrics.csv").is_file() else {}
+        if metrics:
+            metrics = _with_training_table1(str(params["env"]), metrics)
         records.append(
             RunRecord(rdir.name, params, meta.get("group"), rdir, metrics, _recorded_final(rdir), decomposition)
         )
@@ -183,9 +223,10 @@ def _short_list(items: Sequence[str], n: int = 5) -> str:
 
 @dataclass(frozen=True)
 class FinalReturn:
-    """A run's final evaluation return and where it comes from: ``"final evaluation"`` (deep.train's evaluation
+    """A run's final value of a metric and where it comes from: ``"final evaluation"`` (deep.train's evaluation
     after the last episode), ``"last evaluation in metrics.csv"``, or ``"training returns"`` (the mean of the last
-    ones, the run never evaluated; ``value`` NaN when it has none either)."""
+    values of the metric's training twin, :data:`TRAINING_TWIN`: the run never evaluated it; ``value`` NaN when
+    it has none either)."""
 
     value: float
     source: str
@@ -197,20 +238,21 @@ class FinalReturn:
 
 def final_return(
     metrics: Mapping[str, np.ndarray],
-    metric: str = EVAL_COLUMN,
+    metric: str = TABLE1_COLUMN,
     fallback_last: int = 10,
     recorded: float | None = None,
 ) -> FinalReturn:
-    """``recorded`` (for ``eval/return``), else the last finite ``metric``, else the mean of the last
-    ``fallback_last`` training returns."""
-    if recorded is not None and metric == EVAL_COLUMN:
+    """``recorded`` (the final evaluation's value of ``metric``), else the last finite ``metric``, else the mean of
+    the last ``fallback_last`` values of its training twin (:data:`TRAINING_TWIN`; none for other metrics)."""
+    if recorded is not None:
         return FinalReturn(float(recorded), "final evaluation")
     col = metrics.get(metric)
     if col is not None:
         finite = col[np.isfinite(col)]
         if finite.size:
             return FinalReturn(float(finite[-1]), "last evaluation in metrics.csv")
-    train = metrics.get(CURVE_COLUMN)
+    twin = TRAINING_TWIN.get(metric)
+    train = metrics.get(twin) if twin is not None else None
     if train is not None:
         finite = train[np.isfinite(train)]
         if finite.size:

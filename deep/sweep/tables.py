@@ -1,9 +1,10 @@
 """Statistics and tables of a sweep's results: Table 1, the learning curves, and the data of Figs. 5–8.
 
 Every statistic is mean ± std over seeds (:class:`CellStat`, std with ``ddof``, 1 by default) of a per-run value
-read by :mod:`deep.sweep.results`; the definitions are in :mod:`deep.sweep.report`. Nothing here draws: the
-figures are in :mod:`deep.sweep.figures`. The labels and orders (the paper's names of the environments, Table 1's
-column order) are shared by both.
+read by :mod:`deep.sweep.results`, by default Table 1's metric of :mod:`deep.envs.roles` (``eval/table1``); the
+learning curves add a 95 % t-interval over seeds. The definitions are in :mod:`deep.sweep.report`. Nothing here
+draws: the figures are in :mod:`deep.sweep.figures`. The labels and orders (the paper's names of the
+environments, Table 1's column order) are shared by both.
 """
 
 from __future__ import annotations
@@ -14,10 +15,12 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from scipy import stats as scipy_stats
 
 from are_ref.io import markdown_table
 from deep.envs import ENV_NAMES, NOISE_LEVELS
-from deep.sweep.results import CURVE_COLUMN, ENTROPY_COLUMNS, EVAL_COLUMN, RunRecord, final_return
+from deep.envs.roles import TABLE1_ENVS
+from deep.sweep.results import ENTROPY_COLUMNS, TABLE1_COLUMN, RunRecord, final_return
 
 __all__ = [
     "ABLATION_ALGOS",
@@ -32,6 +35,7 @@ __all__ = [
     "Decomposition",
     "ScalingPanel",
     "Table",
+    "CURVE_LEVEL",
     "algo_key",
     "algo_label",
     "decomposition_stats",
@@ -41,6 +45,7 @@ __all__ = [
     "learning_curves",
     "noise_key",
     "noise_scaling_panels",
+    "t_interval",
     "table1",
 ]
 
@@ -65,7 +70,7 @@ ALGO_LABELS: dict[str, str] = {
     "iom": "IOM",
 }
 #: Table 1's column order, then the other environments.
-ENV_ORDER = ("simple_push", "simple_adversary", "simple_tag", "multiwalker", "simple_spread", *ENV_NAMES)
+ENV_ORDER = (*TABLE1_ENVS, "simple_spread", *ENV_NAMES)
 MAIN_ALGOS = ("are_ac", "rmaddpg", "m3ddpg", "maddpg")
 ABLATION_ALGOS = ("are_ac", "gum", "eom", "iom")
 MUJOCO_ENVS = ("halfcheetah_2x3", "halfcheetah_6x1", "swimmer_2x1", "walker2d_2x3")
@@ -174,12 +179,12 @@ class Table:
         return out
 
 
-def table1(records: Sequence[RunRecord], ddof: int = 1, metric: str = EVAL_COLUMN) -> Table:
-    """Table 1 of the done runs (see the module docstring)."""
+def table1(records: Sequence[RunRecord], ddof: int = 1, metric: str = TABLE1_COLUMN) -> Table:
+    """Table 1 of the done runs (see the module docstring): each run's final ``metric``."""
     values: dict[tuple[str, tuple[str, str]], list[float]] = {}
     fallbacks = 0
     for r in records:
-        fr = final_return(r.metrics, metric, recorded=r.final_eval)
+        fr = final_return(r.metrics, metric, recorded=r.final_eval.get(metric))
         fallbacks += fr.fell_back
         values.setdefault((r.algo, (r.env, r.noise)), []).append(fr.value)
     cells = {k: CellStat.of(v, ddof) for k, v in values.items()}
@@ -198,9 +203,31 @@ def table1(records: Sequence[RunRecord], ddof: int = 1, metric: str = EVAL_COLUM
 # learning curves
 
 
+#: Confidence level of the learning curves' bands.
+CURVE_LEVEL = 0.95
+
+
+def t_interval(values: np.ndarray, level: float = CURVE_LEVEL) -> np.ndarray:
+    """Half-width of the two-sided Student-t confidence interval of the mean over axis 0.
+
+    ``values``: (n, ...) float, n seeds. Returns t_{(1+level)/2, n−1} · s / √n with s the sample standard deviation
+    (ddof 1), shape ``values.shape[1:]``; NaN when n < 2. ValueError unless 0 < level < 1.
+    """
+    if not 0.0 < level < 1.0:
+        raise ValueError(f"level must be in (0, 1), got {level!r}")
+    v = np.asarray(values, dtype=np.float64)
+    n = v.shape[0]
+    if n < 2:
+        return np.full(v.shape[1:], math.nan)
+    q = float(scipy_stats.t.ppf(0.5 + level / 2.0, n - 1))
+    return np.asarray(q * v.std(axis=0, ddof=1) / math.sqrt(n), dtype=np.float64)
+
+
 @dataclass(frozen=True)
 class Curve:
-    """Mean ± std over ``n`` seeds of a smoothed learning curve at ``episodes``."""
+    """A learning curve over ``n`` seeds at ``episodes``: the mean, the std (with the report's ddof) and ``ci``, the
+    half-width of the 95 % t-interval of the mean (:func:`t_interval`; NaN for one seed); ``column`` is the
+    metrics.csv column it was drawn from."""
 
     env: str
     noise: str
@@ -209,6 +236,8 @@ class Curve:
     mean: np.ndarray
     std: np.ndarray
     n: int
+    ci: np.ndarray
+    column: str = TABLE1_COLUMN
 
 
 def _trailing_mean(y: np.ndarray, window: int) -> np.ndarray:
@@ -236,9 +265,12 @@ def _run_curve(metrics: Mapping[str, np.ndarray], column: str) -> tuple[np.ndarr
 
 
 def learning_curves(
-    records: Sequence[RunRecord], column: str = CURVE_COLUMN, smooth: int = 1, ddof: int = 1
+    records: Sequence[RunRecord], column: str = TABLE1_COLUMN, smooth: int = 1, ddof: int = 1
 ) -> list[Curve]:
-    """One :class:`Curve` per (env, noise, algo): see the module docstring."""
+    """One :class:`Curve` per (env, noise, algo) of ``column`` against the episode: by default the evaluation
+    episodes' Table 1 metric (the same injected noise for every algorithm, no learner's own adversary), each run
+    smoothed by a trailing mean over ``smooth`` of its logged points, then over the seeds at the episodes all of
+    them logged: mean, std (``ddof``) and the 95 % t-interval."""
     per: dict[tuple[str, str, str], list[tuple[np.ndarray, np.ndarray]]] = {}
     for r in records:
         xy = _run_curve(r.metrics, column)
@@ -253,7 +285,7 @@ def learning_curves(
             continue
         ys = np.stack([y[np.searchsorted(x, common)] for x, y in runs])
         std = ys.std(axis=0, ddof=ddof) if len(runs) > ddof else np.full(common.size, np.nan)
-        curves.append(Curve(env, noise, algo, common, ys.mean(axis=0), std, len(runs)))
+        curves.append(Curve(env, noise, algo, common, ys.mean(axis=0), std, len(runs), t_interval(ys), column))
     curves.sort(key=lambda c: (env_key(c.env), noise_key(c.noise), algo_key(c.algo)))
     return curves
 
@@ -287,7 +319,7 @@ class ScalingPanel:
     series: Mapping[str, Mapping[float, tuple[float, ...]]]
 
 
-def noise_scaling_panels(records: Sequence[RunRecord], metric: str = EVAL_COLUMN) -> list[ScalingPanel]:
+def noise_scaling_panels(records: Sequence[RunRecord], metric: str = TABLE1_COLUMN) -> list[ScalingPanel]:
     """The panels of Fig. 8, by group then environment (see :class:`ScalingPanel`); groups varying both radii,
     or neither, have none."""
     panels = []
@@ -306,7 +338,7 @@ def noise_scaling_panels(records: Sequence[RunRecord], metric: str = EVAL_COLUMN
         series: dict[str, dict[float, list[float]]] = {}
         for r in rs:
             series.setdefault(r.algo, {}).setdefault(getattr(r, axis), []).append(
-                final_return(r.metrics, metric, recorded=r.final_eval).value
+                final_return(r.metrics, metric, recorded=r.final_eval.get(metric)).value
             )
         frozen = {a: {x: tuple(v) for x, v in by_x.items()} for a, by_x in series.items()}
         panels.append(ScalingPanel(group, env, axis, fixed, frozen))

@@ -43,7 +43,7 @@ __all__ = [
     "synthetic_return",
 ]
 
-METRIC_COLUMNS = ("episode", "charts/episodic_return", "eval/return", "losses/critic_0")
+METRIC_COLUMNS = ("episode", "charts/episodic_return", "eval/return", "eval/table1", "losses/critic_0")
 _ALGO_BASE = {"are_ac": 2.0, "rmaddpg": 1.5, "m3ddpg": 1.2, "maddpg": 1.0, "gum": 1.4, "eom": 1.1, "iom": 1.3}
 
 
@@ -94,7 +94,7 @@ def fake_run(params: dict[str, Any], run_dir: Path) -> dict[str, Any]:
             row["entropy/environment"] = 0.5 + 2.0 * _rho(params, "rho_env")
         rows.append(row)
         if ep % eval_every == 0 or ep == episodes:
-            rows.append({"episode": ep, "eval/return": ret + 0.1})
+            rows.append({"episode": ep, "eval/return": ret + 0.1, "eval/table1": ret + 0.1})
     # print before misbehaving, so the tests can see stdout lands in the attempt's log.txt
     print(f"fake_run: {params.get('env')} {params.get('algo')} seed {params.get('seed')}")
     crash = params.get("crash")
