@@ -99,8 +99,14 @@ def demo_sections() -> list[tuple[str, Callable[..., str]]]:
 
 
 def run_demo(out: Path, *, quick: bool = False) -> Path:
-    """Run the demo, print its tables, write ``out/report.md`` and ``out/results.json``; return the report path."""
+    """Run the demo, print its tables, write ``out/report.md`` and ``out/results.json``; return the report path.
+
+    Raises ValueError before computing anything when ``out`` is an existing file (``are-ref demo`` checks the
+    folder first with :func:`are_ref.cli_args.check_output_dir`). Every file gets the mode ``0o666 & ~umask``.
+    """
     out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"{out}: is a file, not a folder for the demo's report")
     parts = ["# are-ref demo", "", "Built-in game: biased rock-paper-scissors (Bosansky et al. 2016 §6.2), "
              "row payoff M = [[0, −0.25, 0.5], [0.25, 0, −0.05], [−0.5, 0.05, 0]], equilibrium "
              "(1/16, 10/16, 5/16). Section 1: the row player mixes uniformly against a uniform column; section 2: "

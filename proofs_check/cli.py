@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from typing import Any
 
 from are_ref.cli_args import check_output_dir, check_output_file, guarded, seed, strict
@@ -67,7 +68,8 @@ def add_check_parser(subparsers: Any) -> argparse.ArgumentParser:
     )
     p.add_argument("--seed", type=seed, default=0,
                    help="random seed, 0..2**32-1 (default: 0); runs are reproducible")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress bar (by default one is drawn when stderr is a terminal)")
     p.set_defaults(func=run_check)
     return strict(p)
 
@@ -87,7 +89,7 @@ def run_check(args: argparse.Namespace) -> int:
         quick=args.quick,
         seed=args.seed,
         out_dir=args.out,
-        progress=not getattr(args, "no_progress", False),
+        progress=not getattr(args, "no_progress", False) and sys.stderr.isatty(),  # a bar only on a terminal
     )
     print(format_table(report.verdicts))
     print(f"\n{len(report.verdicts)} verdicts in {report.runtime_s:.1f} s; report: {report.markdown_path}")
