@@ -577,3 +577,92 @@ def test_docs_cover_every_environment() -> None:
     text = (REPO / "docs" / "environments.md").read_text(encoding="utf-8")
     for name in (*ENV_NAMES, "tabular:", "σ_ref·√(2ρ)", "1 − e^{−ρ}", "Peng et al.", "mpe2", "SISL"):
         assert name in text, name
+
+
+# ------------------------------------------------------------------------------------------------------------
+# The wrappers' cache of observations and state
+# ------------------------------------------------------------------------------------------------------------
+
+
+def _uncached(env: Any) -> tuple[list[np.ndarray], np.ndarray]:
+    """The observations and state of the current simulator state, computed from the simulator itself the way the
+    wrappers did before caching (PettingZoo's ``state()`` and ``get_observation()``, mpe2's ``observe``,
+    MaMuJoCo's ``_get_obs_agent`` and ``state()``)."""
+    name = env.spec.name
+    if name == "multiwalker":
+        sim = env._sim
+        obs = [
+            np.concatenate([np.asarray(w.get_observation(), dtype=np.float32), np.asarray(last, dtype=np.float32)[24:]])
+            for w, last in zip(sim.walkers, sim.last_obs, strict=True)
+        ]
+        return obs, np.asarray(sim.state(), dtype=np.float32)
+    if name in MPE:
+        obs = [np.array(env._raw.observe(a), dtype=np.float32) for a in env._names]
+        return obs, np.asarray(env._env.state(), dtype=np.float32)
+    obs = [np.array(env._env._get_obs_agent(i), dtype=np.float32) for i in range(env.spec.n_agents)]
+    return obs, np.array(env._env.state(), dtype=np.float32)
+
+
+def _same(a: np.ndarray, b: np.ndarray) -> bool:
+    return a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
+
+
+@pytest.mark.parametrize("name", ["multiwalker", "simple_tag", "simple_push", "halfcheetah_2x3", "walker2d_2x3"])
+def test_cached_observations_and_state_are_bit_identical_to_the_simulators(name: str) -> None:
+    """Over a seeded episode at high noise (a perturbation after every step, which must invalidate the cache):
+    what step, observe() and state() return equals, byte for byte, what the simulator computes from scratch; and
+    the copies handed out do not alias the cache."""
+    noisy = make_env(name, noise="high", seed=5, episode_length=30)
+    assert isinstance(noisy, NoisyEnv)
+    env = noisy.env
+    try:
+        obs = noisy.reset(seed=5)
+        ref_obs, ref_state = _uncached(env)
+        assert all(_same(a, b) for a, b in zip(obs, ref_obs, strict=True))
+        assert _same(noisy.state(), ref_state)
+        for actions in seeded_actions(noisy.spec, 30):
+            result = noisy.step(actions)
+            ref_obs, ref_state = _uncached(env)
+            for got in (result.obs, noisy.observe(), env.observe()):
+                assert all(_same(a, b) for a, b in zip(got, ref_obs, strict=True))
+            state = env.state()
+            assert _same(state, ref_state) and _same(noisy.state(), ref_state)
+            state[:] = 1e9  # a caller changing its copy
+            env.observe()[0][:] = 1e9
+            assert _same(env.state(), ref_state) and _same(env.observe()[0], ref_obs[0])
+            if result.terminated or result.truncated:
+                break
+    finally:
+        noisy.close()
+
+
+def test_multiwalker_casts_no_lidar_beyond_pettingzoos_step(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Without noise, PettingZoo's step casts each walker's lidar once (get_observation in scroll_subroutine);
+    the wrapper's observe() and state(), read many times, cast none more. After a perturbation, once more."""
+    env = make_env("multiwalker", seed=3)
+    calls = {"n": 0}
+    walker_cls = type(env._sim.walkers[0])  # type: ignore[attr-defined]
+    original = walker_cls.get_observation
+
+    def counted(self: Any) -> Any:
+        calls["n"] += 1
+        return original(self)
+
+    monkeypatch.setattr(walker_cls, "get_observation", counted)
+    try:
+        env.reset(seed=3)
+        for actions in seeded_actions(env.spec, 5):
+            calls["n"] = 0
+            env.step(actions)
+            for _ in range(3):
+                env.observe()
+                env.state()
+            assert calls["n"] == 3  # PettingZoo's own, one per walker
+        calls["n"] = 0
+        env.perturb_physical_state(np.full(env.spec.noise_dim, 0.01))  # type: ignore[attr-defined]
+        env.observe()
+        env.state()
+        env.observe()
+        assert calls["n"] == 3  # re-read once after the bodies moved
+    finally:
+        env.close()

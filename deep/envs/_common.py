@@ -2,8 +2,9 @@
 
 :func:`validate_actions` enforces the action conventions of :mod:`deep.envs.base` (ValueError on anything else);
 :class:`SimulatorEnv` holds what every wrapper does the same way (the step counter, truncation at
-``spec.episode_length``, the first-reset seed, the delta check of ``perturb_physical_state``), so that the MPE,
-Multiwalker and MaMuJoCo wrappers only say how to reset, step, observe and perturb their simulator.
+``spec.episode_length``, the first-reset seed, the delta check of ``perturb_physical_state``, and the cache of the
+current observations and state), so that the MPE, Multiwalker and MaMuJoCo wrappers only say how to reset, step,
+observe and perturb their simulator.
 """
 
 from __future__ import annotations
@@ -88,9 +89,15 @@ class SimulatorEnv:
     """Common part of the simulator wrappers (a :class:`deep.envs.base.PerturbableEnv` once subclassed).
 
     Subclasses set ``spec`` and ``noise_scale`` and implement ``_reset(seed) -> obs``,
-    ``_step(actions) -> (rewards, terminated, info)``, ``observe()``, ``state()``, ``_perturb(delta)`` and
+    ``_step(actions) -> (rewards, terminated, info)``, ``_observe()``, ``_state()``, ``_perturb(delta)`` and
     ``close()``. This class validates actions and deltas, counts steps, sets ``truncated`` at
     ``spec.episode_length`` and refuses to step before ``reset`` or after the episode ended (RuntimeError).
+
+    ``observe()`` and ``state()`` are computed once per simulator state and cached until the next ``reset``,
+    ``step`` or ``perturb_physical_state`` (:meth:`_invalidate`); each call returns fresh copies, so a caller may
+    keep or change what it got. The training loop reads both several times per step (the step's observations,
+    the nominal next state, the state after the noise, the next step's input), which on Multiwalker meant as
+    many lidar ray casts per walker.
 
     The ``seed`` given at construction is used by the first ``reset()`` called without one, so that
     ``make_env(name, seed=s).reset()`` is reproducible; later ``reset()`` calls without a seed continue the
@@ -106,11 +113,14 @@ class SimulatorEnv:
         self._t = 0
         self._started = False
         self._done = True
+        self._obs_cache: list[np.ndarray] | None = None
+        self._state_cache: np.ndarray | None = None
 
     def reset(self, seed: int | None = None) -> list[np.ndarray]:
         """Start an episode; ``seed`` (else the construction seed, the first time) seeds the simulator."""
         if seed is None and not self._started:
             seed = self._first_seed
+        self._invalidate()
         obs = self._reset(seed)
         self._t = 0
         self._started = True
@@ -124,6 +134,7 @@ class SimulatorEnv:
                 f"{self.spec.name}: step() called before reset() or after the episode ended; call reset() first"
             )
         checked = validate_actions(self.spec, actions)
+        self._invalidate()  # before the step, so that _step may fill the cache with what the simulator returned
         rewards, terminated, info = self._step(checked)
         self._t += 1
         truncated = self._t >= self.spec.episode_length
@@ -143,6 +154,30 @@ class SimulatorEnv:
         if not self._started:
             raise RuntimeError(f"{self.spec.name}: perturb_physical_state() called before reset()")
         self._perturb(checked)
+        self._invalidate()
+
+    def observe(self) -> list[np.ndarray]:
+        """The per-agent observations of the current state (float32 copies; computed once per state)."""
+        return [o.copy() for o in self._cached_obs()]
+
+    def state(self) -> np.ndarray:
+        """The global state (state_dim,), float32 (a copy; computed once per state)."""
+        if self._state_cache is None:
+            self._state_cache = self._state()
+        return self._state_cache.copy()
+
+    def _cached_obs(self) -> list[np.ndarray]:
+        """The cached observations themselves (not copies: for :meth:`_state` of a subclass, read-only)."""
+        if self._obs_cache is None:
+            self._obs_cache = self._observe()
+        return self._obs_cache
+
+    def _invalidate(self) -> None:
+        """Forget what was cached of the simulator's state (called before every reset and step, after every
+        perturbation; a subclass's ``_reset``/``_step`` may then set ``_obs_cache`` to the observations its
+        simulator returned for the new state)."""
+        self._obs_cache = None
+        self._state_cache = None
 
     # -- what a subclass provides ----------------------------------------------------------------------------
 
@@ -155,12 +190,12 @@ class SimulatorEnv:
     def _perturb(self, delta: np.ndarray) -> None:
         raise NotImplementedError
 
-    def observe(self) -> list[np.ndarray]:
-        """The per-agent observations of the current state (float32 copies)."""
+    def _observe(self) -> list[np.ndarray]:
+        """The per-agent observations of the current state, computed from the simulator (float32 arrays)."""
         raise NotImplementedError
 
-    def state(self) -> np.ndarray:
-        """The global state (state_dim,), float32."""
+    def _state(self) -> np.ndarray:
+        """The global state (state_dim,), float32, computed from the simulator."""
         raise NotImplementedError
 
     def close(self) -> None:

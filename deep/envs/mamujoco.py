@@ -99,19 +99,26 @@ class MaMuJoCoEnv(SimulatorEnv):
         self.noise_scale = np.full(nv, np.hypot(QVEL_NOISE_REF, self.dt * QACC_NOISE_REF))
 
     def _reset(self, seed: int | None) -> list[np.ndarray]:
-        self._env.reset(seed=seed)
+        self._keep(self._env.reset(seed=seed)[0])
         return self.observe()
 
     def _step(self, actions: list[Any]) -> tuple[np.ndarray, bool, dict[str, Any]]:
-        _, rewards, terminations, _, _ = self._env.step(dict(zip(self._names, actions, strict=True)))
+        obs, rewards, terminations, _, _ = self._env.step(dict(zip(self._names, actions, strict=True)))
+        self._keep(obs)
         reward_array = np.array([float(rewards[a]) for a in self._names], dtype=np.float64)
         return reward_array, any(bool(terminations[a]) for a in self._names), {}
 
-    def observe(self) -> list[np.ndarray]:
+    def _keep(self, obs: dict[str, Any]) -> None:
+        """Cache the observations MaMuJoCo just returned (its ``_get_obs_agent`` of the new data, what
+        :meth:`_observe` would compute)."""
+        if all(a in obs for a in self._names):
+            self._obs_cache = [np.array(obs[a], dtype=np.float32) for a in self._names]
+
+    def _observe(self) -> list[np.ndarray]:
         """Each agent's MaMuJoCo local observation of the current MuJoCo data (float32 copies)."""
         return [np.array(self._env._get_obs_agent(i), dtype=np.float32) for i in range(self.spec.n_agents)]
 
-    def state(self) -> np.ndarray:
+    def _state(self) -> np.ndarray:
         """The single-agent Gymnasium observation of the current data, float32 (state_dim,)."""
         return np.array(self._env.state(), dtype=np.float32)
 

@@ -114,21 +114,29 @@ class MPEEnv(SimulatorEnv):
         return list(self._names)
 
     def _reset(self, seed: int | None) -> list[np.ndarray]:
-        self._env.reset(seed=seed)
+        self._keep(self._env.reset(seed=seed)[0])
         return self.observe()
 
     def _step(self, actions: list[Any]) -> tuple[np.ndarray, bool, dict[str, Any]]:
-        _, rewards, terminations, _, _ = self._env.step(dict(zip(self._names, actions, strict=True)))
+        obs, rewards, terminations, _, _ = self._env.step(dict(zip(self._names, actions, strict=True)))
+        self._keep(obs)
         reward_array = np.array([float(rewards[a]) for a in self._names], dtype=np.float64)
         return reward_array, any(bool(terminations.get(a, False)) for a in self._names), {}
 
-    def observe(self) -> list[np.ndarray]:
+    def _keep(self, obs: dict[str, Any]) -> None:
+        """Cache the observations mpe2 just returned (its ``observe`` of the new world, the same arrays
+        :meth:`_observe` would compute), when it returned every agent's."""
+        if all(a in obs for a in self._names):
+            self._obs_cache = [np.array(obs[a], dtype=np.float32) for a in self._names]
+
+    def _observe(self) -> list[np.ndarray]:
         """Each agent's mpe2 observation of the current world (float32 copies)."""
         return [np.array(self._raw.observe(a), dtype=np.float32) for a in self._names]
 
-    def state(self) -> np.ndarray:
-        """The concatenation of all agents' observations (mpe2's ``state()``), float32 (state_dim,)."""
-        return np.concatenate(self.observe()).astype(np.float32)
+    def _state(self) -> np.ndarray:
+        """The concatenation of all agents' observations (mpe2's ``state()``), float32 (state_dim,), from the
+        observations cached for this state."""
+        return np.concatenate(self._cached_obs()).astype(np.float32)
 
     def physical_state(self) -> np.ndarray:
         """``[p_pos, p_vel]`` of every agent, in agent order (noise_dim,), float64: what the noise moves."""

@@ -1,7 +1,8 @@
 """Multiwalker (PettingZoo SISL, ``multiwalker_v9``): 3 bipedal walkers carrying a package.
 
-Not one of the paper's benchmarks (§4.1 uses MPE and MaMuJoCo); provided as a further continuous-control
-cooperative task on the same interface.
+One of the paper's benchmarks: a column of Table 1 (beside Keep-Away, Physical Deception and Predator-Prey),
+although §4.1 and Appendix B.1 do not describe it; the configuration below is therefore PettingZoo's default,
+with the changes listed. Its Table 1 metric is the walkers' mean return per step (:mod:`deep.envs.roles`).
 
 The wrapper drives PettingZoo's own simulator class, ``pettingzoo.sisl.multiwalker.multiwalker_base.MultiWalkerEnv``
 (the object ``multiwalker_v9.raw_env`` wraps), stepping all walkers in one parallel step exactly as the AEC
@@ -28,6 +29,12 @@ of a jointed walker would tear its revolute joints apart (Box2D then snaps them 
 a velocity change is resolved smoothly by the joint constraints at the next step. The package and the terrain
 are not perturbed.
 
+Repeated work avoided: PettingZoo's step (and reset) computes every walker's 24 own sensors, lidar ray casts
+included, and keeps them in ``last_obs``; the wrapper reads them from there instead of calling
+``get_observation()`` again for ``observe()`` and again for ``state()`` (PettingZoo's ``state()`` re-casts every
+lidar). Only after ``perturb_physical_state`` are the sensors re-read from the bodies, once, for both. The values
+are bit-identical to PettingZoo's (``tests/test_deep_envs.py``).
+
 Reference: J. K. Gupta, M. Egorov, M. Kochenderfer, "Cooperative Multi-Agent Control Using Deep Reinforcement
 Learning", AAMAS 2017 (the SISL environments); J. Terry et al., "PettingZoo: Gym for Multi-Agent Reinforcement
 Learning", NeurIPS 2021.
@@ -53,6 +60,11 @@ _OWN_SENSORS = 24  # the first 24 entries of a walker's observation depend on it
 
 class MultiwalkerEnv(SimulatorEnv):
     """Multiwalker as a :class:`deep.envs.base.PerturbableEnv` (see the module docstring for the spaces)."""
+
+    _own: list[np.ndarray] | None = None
+    """The walkers' own sensors of the current state, once computed (:meth:`_own_sensors`)."""
+    _sensors_current: bool = False
+    """Whether PettingZoo's ``last_obs`` holds the sensors of the current state (no perturbation since)."""
 
     def __init__(self, *, n_walkers: int = N_WALKERS, episode_length: int = 50, seed: int | None = 0) -> None:
         if n_walkers < 2:
@@ -86,33 +98,53 @@ class MultiwalkerEnv(SimulatorEnv):
         if seed is not None:
             self._sim._seed(seed)
         self._sim.reset()
+        self._sensors_current = True
         return self.observe()
 
     def _step(self, actions: list[Any]) -> tuple[np.ndarray, bool, dict[str, Any]]:
         n = self.spec.n_agents
         for i, action in enumerate(actions):
             self._sim.step(action, i, i == n - 1)
+        self._sensors_current = True
         rewards = np.array(self._sim.last_rewards, dtype=np.float64)
         return rewards, bool(any(self._sim.last_dones)), {}
+
+    def _invalidate(self) -> None:
+        super()._invalidate()
+        self._own = None
+
+    def _own_sensors(self) -> list[np.ndarray]:
+        """Every walker's 24 own sensors of the current state, float64 (24,) each, computed once per state: the
+        ones PettingZoo's last step or reset stored in ``last_obs``, or — after a perturbation moved the bodies —
+        ``get_observation()`` read again."""
+        if self._own is None:
+            if self._sensors_current:
+                self._own = [np.asarray(last, dtype=np.float64)[:_OWN_SENSORS] for last in self._sim.last_obs]
+            else:
+                self._own = [np.asarray(w.get_observation(), dtype=np.float64) for w in self._sim.walkers]
+        return self._own
 
     def _bodies(self) -> list[Any]:
         return [body for walker in self._sim.walkers for body in (walker.hull, *walker.legs)]
 
-    def observe(self) -> list[np.ndarray]:
-        """Each walker's observation: its own 24 sensors re-read now, then the 7 neighbour/package entries.
+    def _observe(self) -> list[np.ndarray]:
+        """Each walker's observation: its own 24 sensors of the current state, then the 7 neighbour/package
+        entries.
 
         The last 7 entries (relative positions with PettingZoo's observation noise, and the package angle) are
         the ones drawn at the last step; they do not depend on velocities, so a perturbation leaves them valid.
         """
-        out = []
-        for walker, last in zip(self._sim.walkers, self._sim.last_obs, strict=True):
-            own = np.asarray(walker.get_observation(), dtype=np.float32)
-            out.append(np.concatenate([own, np.asarray(last, dtype=np.float32)[_OWN_SENSORS:]]))
-        return out
+        return [
+            np.concatenate([own.astype(np.float32), np.asarray(last, dtype=np.float32)[_OWN_SENSORS:]])
+            for own, last in zip(self._own_sensors(), self._sim.last_obs, strict=True)
+        ]
 
-    def state(self) -> np.ndarray:
-        """PettingZoo's global state: every walker's 24 own sensors and the package (x, y, angle), float32."""
-        return np.asarray(self._sim.state(), dtype=np.float32)
+    def _state(self) -> np.ndarray:
+        """PettingZoo's global state: every walker's 24 own sensors and the package (x, y, angle), float32
+        (the values of PettingZoo's ``state()``, from the sensors of this state instead of new ray casts)."""
+        package = self._sim.package
+        tail = np.array([package.position.x, package.position.y, package.angle], dtype=np.float64)
+        return np.concatenate([*self._own_sensors(), tail]).astype(np.float32)
 
     def physical_state(self) -> np.ndarray:
         """``[v_x, v_y, ω]`` of every walker body (hull, then 4 leg segments), walker by walker (noise_dim,)."""
@@ -126,6 +158,7 @@ class MultiwalkerEnv(SimulatorEnv):
             body.linearVelocity = (vx + float(d[0]), vy + float(d[1]))
             body.angularVelocity = body.angularVelocity + float(d[2])
             body.awake = True
+        self._sensors_current = False  # the velocities moved: the sensors of last_obs are stale
 
     def close(self) -> None:
         """Close the simulator (its pygame screen, if any)."""
