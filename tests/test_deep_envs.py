@@ -614,7 +614,7 @@ def test_cached_observations_and_state_are_bit_identical_to_the_simulators(name:
     the copies handed out do not alias the cache."""
     noisy = make_env(name, noise="high", seed=5, episode_length=30)
     assert isinstance(noisy, NoisyEnv)
-    env = noisy.env
+    env: Any = noisy.env
     try:
         obs = noisy.reset(seed=5)
         ref_obs, ref_state = _uncached(env)
@@ -639,9 +639,9 @@ def test_cached_observations_and_state_are_bit_identical_to_the_simulators(name:
 def test_multiwalker_casts_no_lidar_beyond_pettingzoos_step(monkeypatch: pytest.MonkeyPatch) -> None:
     """Without noise, PettingZoo's step casts each walker's lidar once (get_observation in scroll_subroutine);
     the wrapper's observe() and state(), read many times, cast none more. After a perturbation, once more."""
-    env = make_env("multiwalker", seed=3)
+    env: Any = make_env("multiwalker", seed=3)
     calls = {"n": 0}
-    walker_cls = type(env._sim.walkers[0])  # type: ignore[attr-defined]
+    walker_cls = type(env._sim.walkers[0])
     original = walker_cls.get_observation
 
     def counted(self: Any) -> Any:
@@ -659,7 +659,7 @@ def test_multiwalker_casts_no_lidar_beyond_pettingzoos_step(monkeypatch: pytest.
                 env.state()
             assert calls["n"] == 3  # PettingZoo's own, one per walker
         calls["n"] = 0
-        env.perturb_physical_state(np.full(env.spec.noise_dim, 0.01))  # type: ignore[attr-defined]
+        env.perturb_physical_state(np.full(env.spec.noise_dim, 0.01))
         env.observe()
         env.state()
         env.observe()
