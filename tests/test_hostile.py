@@ -438,3 +438,37 @@ def test_the_homotopy_bar_has_a_total(capsys: pytest.CaptureFixture[str]) -> Non
               progress=True)
     err = capsys.readouterr().err
     assert "homotopy" in err and "/100" in err
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# the one wrapper of the exit codes
+
+
+def test_run_command_maps_each_kind_of_failure_to_its_code(capsys: pytest.CaptureFixture[str]) -> None:
+    from are_ref.cli_args import run_command
+
+    def raising(err: BaseException) -> Any:
+        def run(args: argparse.Namespace) -> int:
+            raise err
+
+        return run
+
+    noted = OSError(28, "No space left on device")
+    noted.add_note("the last checkpoint is X")
+    for err, code, words in ((ValueError("bad value"), 2, "error: bad value"),
+                             (PermissionError(13, "Permission denied", "f"), 3, "fault: [Errno 13] Permission denied"),
+                             (noted, 3, "the last checkpoint is X"), (MemoryError(), 3, "fault: MemoryError"),
+                             (KeyboardInterrupt(), 130, "are-ref x: interrupted")):
+        assert run_command("x", raising(err), argparse.Namespace()) == code
+        text = capsys.readouterr().err
+        assert words in text and "Traceback" not in text, text
+    with pytest.raises(RuntimeError):  # a bug keeps its traceback
+        run_command("x", raising(RuntimeError("bug")), argparse.Namespace())
+    assert run_command("x", lambda args: None, argparse.Namespace()) == 0
+
+
+def test_resume_needs_the_run_folder(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["train", "--resume", "--no-progress"]) == 2
+    assert "--resume needs --out DIR" in capsys.readouterr().err
+    assert main(["train", "--resume", "--out", str(tmp_path), "--no-progress"]) == 2
+    assert "config.json does not exist" in capsys.readouterr().err
