@@ -136,7 +136,7 @@ def _saved_config(out: str) -> dict[str, Any]:
             raise TypeError("'train' is not a mapping")
     except FileNotFoundError:
         raise ValueError(f"--resume: {path} does not exist (is {out} a run folder?)") from None
-    except (ValueError, KeyError, TypeError) as err:
+    except (ValueError, KeyError, TypeError, RecursionError) as err:
         raise ValueError(f"--resume: cannot read the run's configuration from {path}: {err}") from None
     names = {f.name for f in dataclasses.fields(TrainConfig)}
     return {k: v for k, v in saved.items() if k in names}

@@ -454,7 +454,7 @@ def _train(cfg: TrainConfig, out: Path, ckpt_path: Path, env: MultiAgentEnv, eva
         set_rng_state(ckpt["rng"])
         rows = list(ckpt["rows"])
         start = int(ckpt["episode"])
-        info = json.loads((out / "config.json").read_text()) if (out / "config.json").exists() else {}
+        info = _read_info(out / "config.json")
         before = info.get("train", saved)
         changes = {k: v for k, v in mine.items() if _plain(v) != _plain(before.get(k)) and k != "resume"}
         info["train"] = mine  # the run as it now stands; "resumes" keeps what each resume changed
@@ -554,6 +554,19 @@ def _train(cfg: TrainConfig, out: Path, ckpt_path: Path, env: MultiAgentEnv, eva
               "final_eval": final}
     write_atomic(out / "result.json", json.dumps(result, indent=2, default=_json_default))
     return TrainResult(out, status, message, done_episodes, learner.steps, rows, final)
+
+
+def _read_info(path: Path) -> dict[str, Any]:
+    """A run's ``config.json`` ({} when missing); ValueError naming the file when it is not a JSON object."""
+    if not path.exists():
+        return {}
+    try:
+        info = json.loads(path.read_text(encoding="utf-8"))
+    except (ValueError, RecursionError) as err:
+        raise ValueError(f"{path}: damaged ({err}); restore it or remove it to resume") from None
+    if not isinstance(info, dict):
+        raise ValueError(f"{path}: damaged (not a JSON object); restore it or remove it to resume")
+    return info
 
 
 def _stop_record(out: Path, status: str, message: str, episodes: int, steps: int) -> str | None:
