@@ -46,7 +46,9 @@ rectangular or pooled structure every agent's best-response set contains the uni
 do (:mod:`are_ref.operators`; the family's :attr:`~are_ref.sets.SetFamily.perturb_own_optimum` is
 ``"uniform"``), so the uniform profile is an ARE (method ``"uniform"``); for ``kl`` (``"pure"``) best responses
 are pure and the best-response sets need not be convex (an ARE may not exist), so ``"best_response_dynamics"``
-iterates pure best responses round-robin and reports a cycle as non-convergence.
+iterates pure best responses round-robin and reports a cycle as non-convergence; ``"pure_search"``
+(:mod:`tabular.pure_search`, what ``auto`` picks) runs the same dynamics from the uniform profile and then from
+seeded random pure profiles with shuffled update orders.
 
 ``"tracing"`` (N ≥ 2, rectangular or pooled, perturb_own off; :mod:`tabular.tracing`): the smoothed tracing
 homotopy, both the agents (logit) and nature (entropy-smoothed answer on its set) smoothed at τ, followed down by
@@ -73,6 +75,7 @@ from are_ref.spec import UncertaintySpec
 from tabular.best_response import best_response_arrays
 from tabular.evaluate import evaluate_arrays
 from tabular.exploitability import ExploitabilityResult, robust_exploitability
+from tabular.pure_search import pure_search
 from tabular.tracing import solve_tracing, tracing_applies
 
 __all__ = ["AREResult", "METHODS", "solve_are", "is_zero_sum"]
@@ -81,7 +84,7 @@ Array = NDArray[np.float64]
 Mask = NDArray[np.bool_]
 
 METHODS: tuple[str, ...] = (
-    "auto", "minimax", "homotopy", "tracing", "best_response", "best_response_dynamics", "uniform")
+    "auto", "minimax", "homotopy", "tracing", "best_response", "best_response_dynamics", "pure_search", "uniform")
 
 
 @dataclass(frozen=True)
@@ -573,7 +576,7 @@ def solve_are(
             # where the family puts the perturb_own optimum: the uniform x is a best response to any play
             # (entropy), or best responses are pure (kl)
             uniform = spec.set_family.perturb_own_optimum == "uniform"
-            method = "uniform" if uniform else "best_response_dynamics"
+            method = "uniform" if uniform else "pure_search"
         elif is_zero_sum(game):
             res = _minimax(game, spec, tol, max_iter, progress)
             if res.converged:
@@ -606,6 +609,9 @@ def solve_are(
         return _uniform_method(game, spec, tol)
     if method == "best_response_dynamics":
         return _br_dynamics(game, spec, tol, max_iter, progress)
+    if method == "pure_search":
+        ps = pure_search(game, spec, tol=tol, seed=seed)
+        return _result(game, spec, ps.policy, tol, ps.rounds, "pure_search", ps.message, ps.certificate)
     if game.n_agents == 1:
         return _best_response_method(game, spec, tol, max_iter)
     return _homotopy(game, spec, tol, max_iter, progress, seed)

@@ -82,6 +82,7 @@ _TAU_TIGHTEN = 0.3
 _TAU_END = 1e-9
 _THRESHOLDS = (1e-3, 3e-2, 0.2)
 _REPAIRS = 4  # active-set pivots per tightening
+_TAU_DIRECT = 1e-6  # path points below this τ (one per decade) are also certified as they are
 _ELL_MIN = math.log(1e-10)  # the pooled multiplier's floor, λ = 1e-10 · sc
 
 
@@ -916,6 +917,7 @@ def _follow(model: _Model, search: _Search, seed: int, max_iter: int) -> tuple[b
     t_dir = _tangent(sm.jac(w, Hw), None)
     step, step_max, step_min = 0.5, 3.0, 1e-5
     path_its = 0
+    next_direct = _TAU_DIRECT
     while True:
         if time.process_time() > search.deadline:
             return False, last, f"time budget spent (reached tau = {math.exp(w[-1]):.2g})"
@@ -948,6 +950,12 @@ def _follow(model: _Model, search: _Search, seed: int, max_iter: int) -> tuple[b
             return False, last, "reached tau = 1e-9 without a certified equilibrium"
         if tau <= _TAU_TIGHTEN and _tighten(model, sm, w, search):
             return True, last, f"tightened at tau = {tau:.2g}"
+        if tau <= next_direct:
+            # deep on the path the smoothed equilibrium itself is within O(τ) of one: certify it as it is (the
+            # tightening's supports can be wrong where an action's weight tends to 0 only slowly)
+            next_direct = tau / 10.0
+            if search.offer(last):
+                return True, last, f"the path's point at tau = {tau:.2g} certified as it is"
 
 
 def solve_tracing(

@@ -337,7 +337,7 @@ def test_perturb_own_methods() -> None:
     ent = solve_are(g, UncertaintySpec("entropy", 0.3, 0.2, perturb_own=True))
     assert ent.method == "uniform" and ent.converged
     kl = solve_are(g, UncertaintySpec("kl", 0.3, 0.2, perturb_own=True))
-    assert kl.method == "best_response_dynamics"
+    assert kl.method == "pure_search"
     assert all(np.all(np.isin(p, [0.0, 1.0])) for p in kl.policy)
     assert kl.converged == (kl.exploitability.certified and kl.exploitability.total <= 1e-6)
 
