@@ -132,8 +132,9 @@ def test_checkpoints_hold_tensors_and_plain_data_only(tmp_path: Path) -> None:
     with pytest.raises(TypeError, match=r"checkpoint\.f: set"):
         save_checkpoint({"f": {1, 2}}, tmp_path / "c.pt")
     assert not (tmp_path / "c.pt").exists()
-    state = {"a": np.arange(6, dtype=">f8").reshape(2, 3), "b": np.float32(1.5), "c": (1, None, [np.int64(3)]),
-             "rng": np.random.default_rng(3).bit_generator.state, "t": torch.ones(2)}
+    state: dict[str, Any] = {"a": np.arange(6, dtype=">f8").reshape(2, 3), "b": np.float32(1.5),
+                             "c": (1, None, [np.int64(3)]), "rng": np.random.default_rng(3).bit_generator.state,
+                             "t": torch.ones(2)}
     save_checkpoint(state, tmp_path / "c.pt")
     back = load_checkpoint(tmp_path / "c.pt")
     assert back["a"].dtype == np.dtype(">f8") and np.array_equal(back["a"], state["a"])
