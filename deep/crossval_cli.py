@@ -3,7 +3,7 @@
 ::
 
     are-ref crossval [--games G ...] [--family kl|entropy ...] [--learners L ...] [--quick] [--out DIR]
-                     [--json PATH] [--seed N]
+                     [--json PATH] [--seed N] [--structure sequential|rectangular]
 
 Prints one row per (game, family, learner) — value error, exploitability, both as fractions of the reward range,
 and the tabular reference — and writes ``DIR/report.md`` with learning curves (``DIR/curves/*.png``: robust
@@ -49,6 +49,8 @@ def add_crossval_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--out", default="runs/crossval", help="output folder (report, curves, policies)")
     p.add_argument("--json", default=None, help="write the records as JSON to this path")
     p.add_argument("--seed", type=seed, default=0, help="seed of the tables and of the learners (0..2**32-1)")
+    p.add_argument("--structure", choices=("sequential", "rectangular"), default="sequential",
+                   help="ARE-AC's structure (GUM is always rectangular; default: sequential)")
     p.add_argument("--no-progress", action="store_true",
                    help="no progress bar (by default one is drawn when stderr is a terminal)")
     p.set_defaults(func=run_crossval_cmd)
@@ -61,11 +63,11 @@ def _frac(v: float, span: float) -> str:
 
 def format_table(entries: Sequence[Any]) -> str:
     """The printed table: game, family, learner, value error / ΔR, exploitability / ΔR, ARE value (tabular)."""
-    head = ("game", "family", "learner", "value err/ΔR", "expl/ΔR", "tabular V*(μ₀)", "ΔR")
+    head = ("game", "family", "learner", "structure", "value err/ΔR", "expl/ΔR", "tabular V*(μ₀)", "ΔR")
     rows = [head]
     for e in entries:
         r = e.record
-        rows.append((r.game, r.family, r.learner, _frac(r.value_error, r.reward_range),
+        rows.append((r.game, r.family, r.learner, r.structure, _frac(r.value_error, r.reward_range),
                      _frac(r.exploitability, r.reward_range), f"{e.reference_value:.4f}", f"{r.reward_range:g}"))
     widths = [max(len(row[k]) for row in rows) for k in range(len(head))]
     lines = ["  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)) for row in rows]
@@ -163,7 +165,8 @@ def run_crossval_cmd(args: argparse.Namespace) -> int:
         check_output_file(args.json, "--json")
     entries: list[Any] = []
     records = run_crossval(games=games, families=families, learners=learners, quick=quick, out_dir=out,
-                           seed=args.seed, progress=False if args.no_progress else None, entries=entries)
+                           seed=args.seed, progress=False if args.no_progress else None, entries=entries,
+                           structure=args.structure)
     print(format_table(entries))
     report = write_report(entries, out)
     print(f"report: {report}")

@@ -166,6 +166,10 @@ def test_cli_quick_json_and_policies(tmp_path) -> None:
             assert z[f"agent_{i}"].shape == (game.n_states, c)
             np.testing.assert_allclose(z[f"agent_{i}"].sum(axis=1), 1.0, atol=1e-9)
     assert (out / "report.md").exists() and list((out / "curves").glob("*.png"))
+    assert records[0]["structure"] == "sequential" and (out / "hierarchy.md").exists()
+    assert parser.parse_args(["crossval", "--structure", "rectangular"]).structure == "rectangular"
+    with pytest.raises(SystemExit):
+        parser.parse_args(["crossval", "--structure", "pooled"])
 
 
 @pytest.mark.parametrize("name", E2E_GAMES)
@@ -211,11 +215,12 @@ def test_suite_budgets_reach_the_checks(monkeypatch, tmp_path) -> None:
 
     seen: dict[str, tuple[int, int]] = {}
 
-    def fake_adv(game, q, pol, *, learner, family, steps, seed):  # type: ignore[no-untyped-def]
+    def fake_adv(game, q, pol, *, learner, family, steps, seed, structure, q_nominal):  # type: ignore[no-untyped-def]
+        assert structure == "sequential" and q_nominal.shape == q.shape and not np.array_equal(q_nominal, q)
         seen[game.name] = (steps, -1)
         return cv.CheckResult("adversaries", 0.0, 1.0)
 
-    def fake_critic(game, pol, *, learner, family, steps, seed):  # type: ignore[no-untyped-def]
+    def fake_critic(game, pol, *, learner, family, steps, seed, structure):  # type: ignore[no-untyped-def]
         seen[game.name] = (seen[game.name][0], steps)
         return cv.CheckResult("critic", 0.0, 1.0)
 
@@ -228,5 +233,14 @@ def test_suite_budgets_reach_the_checks(monkeypatch, tmp_path) -> None:
     monkeypatch.setattr(cv, "check_critic", fake_critic)
     monkeypatch.setattr(cv, "train_end_to_end", lambda game, **kw: Curve(game))
     monkeypatch.setattr(cv, "_reference_value", lambda game, spec: 0.0)
-    cv.run_crossval(games=("pursuit", "matching_pennies"), families=("kl",), learners=("are_ac",), out_dir=tmp_path)
+    hier: list[tuple[str, int]] = []
+    monkeypatch.setattr(cv, "hierarchy_values",
+                        lambda game, pol, **kw: hier.append((game.name, kw["steps"])) or cv.HierarchyRecord(
+                            game.name, "kl", 1.0, 0.0, 1.0, 0.0))
+    records = cv.run_crossval(games=("pursuit", "matching_pennies"), families=("kl",), learners=("are_ac",),
+                              out_dir=tmp_path)
     assert seen == {"pursuit": cv.SUITE_BUDGETS["pursuit"], "matching_pennies": (300, 120)}
+    assert [r.structure for r in records] == ["sequential", "sequential"]
+    # the hierarchy table: only pursuit's two structures differ (one-state games: the environment shifts a constant)
+    assert hier == [("pursuit", cv.SUITE_BUDGETS["pursuit"][1])]
+    assert "| pursuit | kl | 1.0000 | 0.0000 | 1.0000 |" in (tmp_path / "hierarchy.md").read_text()

@@ -1,8 +1,14 @@
-r"""Cross-validation of the deep learners against the exact tabular ARE on small finite games (issue 6).
+r"""Cross-validation of the deep learners against the exact tabular ARE on small finite games (issues 6, 12).
 
-On a finite game the adversaries of Alg. 1 (Eq. 18–19) perturb each sampled transition within its own set, so the
-fixed point they target is the ``rectangular`` one of ``docs/formulation.md``, and the tabular solvers of
-:mod:`tabular` are its oracle. Three checks, each a pure function returning a record, each able to fail:
+On a finite game the adversaries of Alg. 1 (Eq. 18–19) target a fixed point of ``docs/formulation.md``: the
+``sequential`` one (ARE-AC's default: the interaction adversary answers the nominal critic Q_nom, the environment
+adversary the robust one, Eq. 9–10) or the ``rectangular`` one (GUM, and ARE-AC with ``structure="rectangular"``:
+both answer the robust critic), and the tabular solvers of :mod:`tabular` are the oracle of each. Every check takes
+``structure`` (:func:`~deep.crossval.settings.learner_structure`: GUM is always rectangular). Three checks, each a
+pure function returning a record, each able to fail (under ``sequential`` check 1's interaction error is against
+the exact first stage min_q π^T Q_nom q with Q_nom a second fixed table, check 2's reference the exact sequential
+evaluation of :func:`tabular.robust_evaluate`, check 3's certificate the *lower bound* that
+:func:`tabular.robust_exploitability` gives for ``sequential`` — its best response is a search):
 
 1. **Adversaries** (:func:`check_adversaries`). A fixed critic table Q_i(s, a) (a :class:`TableCritic` in place of the
    critic network) and a fixed joint policy π (a :class:`TablePolicy` in place of the actor). The learner's own
@@ -53,9 +59,13 @@ from __future__ import annotations
 
 from deep.crossval.checks import (
     CheckResult,
+    CriticRun,
+    HierarchyRecord,
     TrainCurve,
     check_adversaries,
     check_critic,
+    hierarchy_values,
+    train_critic,
     train_end_to_end,
 )
 from deep.crossval.exact import (
@@ -78,12 +88,16 @@ from deep.crossval.settings import (
     E2E_OVERRIDES,
     E2E_RHO,
     EXPLOITABILITY_TOL,
+    HIERARCHY_GAME,
     LEARNERS,
     QUICK_E2E_EPISODES,
     RHO,
     ROBUST_LEARNERS,
+    STRUCTURES,
     SUITE_BUDGETS,
     SUITE_FAMILIES,
+    gamble,
+    learner_structure,
     make_game,
     reward_range,
     spec_for,
@@ -91,8 +105,10 @@ from deep.crossval.settings import (
 from deep.crossval.suite import (
     CrossvalRecord,
     SuiteEntry,
+    hierarchy_table,
     records_json,
     run_crossval,
+    write_hierarchy,
     write_policy_npz,
 )
 
@@ -101,6 +117,7 @@ __all__ = [
     "BASELINES",
     "CRITIC_TOL",
     "CheckResult",
+    "CriticRun",
     "CrossvalRecord",
     "DEFAULT_GAMES",
     "E2E_EPISODES",
@@ -111,10 +128,13 @@ __all__ = [
     "E2E_OVERRIDES",
     "E2E_RHO",
     "EXPLOITABILITY_TOL",
+    "HIERARCHY_GAME",
+    "HierarchyRecord",
     "LEARNERS",
     "QUICK_E2E_EPISODES",
     "RHO",
     "ROBUST_LEARNERS",
+    "STRUCTURES",
     "SUITE_BUDGETS",
     "SUITE_FAMILIES",
     "SuiteEntry",
@@ -124,11 +144,17 @@ __all__ = [
     "check_adversaries",
     "check_critic",
     "exact_robust_q",
+    "gamble",
+    "hierarchy_table",
+    "hierarchy_values",
+    "learner_structure",
     "make_game",
     "records_json",
     "reward_range",
     "run_crossval",
     "spec_for",
+    "train_critic",
     "train_end_to_end",
+    "write_hierarchy",
     "write_policy_npz",
 ]

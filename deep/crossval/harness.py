@@ -13,7 +13,7 @@ from torch import nn
 from are_ref import Game
 from deep.algorithms import make_learner
 from deep.are_ac import AREAC
-from deep.crossval.settings import ROBUST_LEARNERS
+from deep.crossval.settings import ROBUST_LEARNERS, learner_structure
 from deep.envs.tabular import TabularEnv
 from deep.learner import MultiAgentLearner
 from deep.records import TensorBatch
@@ -83,6 +83,15 @@ def _overrides(learner: str, family: str, rho: float, extra: dict[str, Any] | No
         out |= {"rho_int": rho, "rho_env": rho, "family": family, "adversary_hidden": (32,),
                 "dynamics_hidden": (16,), "behaviour_hidden": (16,), "entropy_samples": 4096}
     return out | (extra or {})
+
+
+def structure_overrides(learner: str, structure: str) -> dict[str, Any]:
+    """The config field that makes ``learner`` train ``structure`` (:func:`learner_structure`; nothing for the
+    learners without one)."""
+    if learner not in ROBUST_LEARNERS:
+        learner_structure(learner, structure)  # validates the name
+        return {}
+    return {"structure": learner_structure(learner, structure)}
 
 
 def finite_learner(name: str, game: Game, family: str, rho: float, seed: int,

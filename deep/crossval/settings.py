@@ -69,10 +69,43 @@ is reported beside it."""
 
 
 
+STRUCTURES = ("sequential", "rectangular")
+"""The structures the deep learners train (``are-ref crossval --structure``): ARE-AC takes the one named, GUM is
+always ``rectangular`` (the max-of-both), the one-source ablations are the same under both."""
+
+HIERARCHY_GAME = "gamble"
+"""A suite-local game whose ``sequential`` and ``rectangular`` values differ by much (:func:`gamble`): the test
+that ARE-AC learns the hierarchy and GUM the max-of-both."""
+
+
+def gamble(gamma: float = 0.5, safe_reward: float = -0.3) -> Game:
+    """Two agents, common reward, four states. At the start state 0 agent 1 (the other, for agent 0) either gambles
+    (action 0: to the good state 1 or the bad state 2 with probability ½ each) or plays safe (action 1: to state 3);
+    agent 0's action does nothing; states 1, 2, 3 are absorbing with rewards +1, −1 and ``safe_reward`` per step.
+
+    For agent 0 at state 0 nominally the safe play is the worse one (γ·safe_reward/(1 − γ) < 0 = the gamble's mean)
+    but robustly the gamble is (its row can be tilted toward the bad state), so the interaction adversary's
+    answer depends on which value it answers: toward the safe play under ``sequential`` (Q_nom, Eq. 9–10), toward
+    the gamble under ``rectangular``. At ρ = 0.5 and the uniform policy the two values of state 0 are about
+    −0.33 and −0.87."""
+    S = 4
+    rewards = np.zeros((2, S, 2, 2))
+    for s, r in ((1, 1.0), (2, -1.0), (3, safe_reward)):
+        rewards[:, s] = r
+    P = np.zeros((S, 2, 2, S))
+    P[0, :, 0, 1] = P[0, :, 0, 2] = 0.5
+    P[0, :, 1, 3] = 1.0
+    for s in (1, 2, 3):
+        P[s, :, :, s] = 1.0
+    return Game(rewards=rewards, transitions=P, gamma=gamma, initial=np.eye(S)[0], name=HIERARCHY_GAME)
+
+
 def make_game(name: str, gamma: float | None = None) -> Game:
-    """A suite game by name: a built-in (pursuit at width = height = 2), or ``random:SEED[:S[:A]]``; ``gamma``
-    overrides the game's default discount."""
+    """A suite game by name: a built-in (pursuit at width = height = 2), ``random:SEED[:S[:A]]``, or
+    :data:`HIERARCHY_GAME`; ``gamma`` overrides the game's default discount."""
     disc: dict[str, Any] = {} if gamma is None else {"gamma": float(gamma)}
+    if name == HIERARCHY_GAME:
+        return gamble(**disc)
     if name.startswith("random:"):
         parts = [int(p) for p in name.split(":")[1:]]
         seed = parts[0]
@@ -91,11 +124,21 @@ def reward_range(game: Game) -> float:
     return span if span > 0 else 1.0
 
 
-def spec_for(learner: str, family: str, rho: float = RHO) -> UncertaintySpec:
-    """The tabular spec a learner corresponds to (rectangular; EOM = interaction off, IOM = environment off; the
-    baselines are judged under ARE-AC's spec)."""
+def learner_structure(learner: str, structure: str = "sequential") -> str:
+    """The structure ``learner`` trains when the suite asks for ``structure``: GUM always ``rectangular`` (the
+    max-of-both over the product set), every other learner ``structure`` (the one-source ablations and the
+    baselines are judged under it; with one source off the two structures coincide)."""
+    if structure not in STRUCTURES:
+        raise ValueError(f"unknown structure {structure!r}: expected one of {', '.join(STRUCTURES)}")
+    return "rectangular" if learner == "gum" else structure
+
+
+def spec_for(learner: str, family: str, rho: float = RHO, structure: str = "sequential") -> UncertaintySpec:
+    """The tabular spec a learner corresponds to (:func:`learner_structure`; EOM = interaction off, IOM =
+    environment off; the baselines are judged under ARE-AC's spec)."""
     rho_int: float | None = None if learner == "eom" else rho
     rho_env: float | None = None if learner == "iom" else rho
-    return UncertaintySpec(family=family, rho_int=rho_int, rho_env=rho_env, structure="rectangular")
+    return UncertaintySpec(family=family, rho_int=rho_int, rho_env=rho_env,
+                           structure=learner_structure(learner, structure))  # type: ignore[arg-type]
 
 
