@@ -213,6 +213,8 @@ def from_plain(obj: Any) -> Any:
             raw, dtype, shape = obj[_NDARRAY], np.dtype(obj["dtype"]), tuple(int(n) for n in obj["shape"])
             if not isinstance(raw, torch.Tensor) or raw.dtype != torch.uint8:
                 raise ValueError("a stored numpy array is not a uint8 tensor")
+            if dtype.kind not in "biufc" or dtype.fields is not None:  # never objects, whatever the file says
+                raise ValueError(f"a stored numpy array has dtype {dtype}, not a number type")
             return raw.cpu().numpy().view(dtype).reshape(shape)
         return {k: from_plain(v) for k, v in obj.items()}
     if isinstance(obj, list):
@@ -281,6 +283,8 @@ def load_checkpoint(path: str | os.PathLike[str], *, map_location: Any = "cpu") 
         raise _damaged(p, f"{size} bytes that are not a torch checkpoint archive: truncated or overwritten")
     try:
         with zipfile.ZipFile(p) as zf:
+            if any(info.compress_type != zipfile.ZIP_STORED for info in zf.infolist()):
+                raise _damaged(p, "compressed archive members, which torch.save never writes")  # no zip bombs
             bad = zf.testzip()
     except (zipfile.BadZipFile, OSError, EOFError) as err:
         raise _damaged(p, f"unreadable archive: {err}") from None

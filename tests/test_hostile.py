@@ -140,6 +140,20 @@ def test_checkpoints_hold_tensors_and_plain_data_only(tmp_path: Path) -> None:
     assert back["a"].dtype == np.dtype(">f8") and np.array_equal(back["a"], state["a"])
     assert back["b"] == 1.5 and back["c"] == (1, None, [3]) and back["rng"] == state["rng"]
     assert torch.equal(back["t"], state["t"])
+    # what the file claims is checked too: no object arrays, no compressed (zip-bomb) members
+    raw = torch.load(tmp_path / "c.pt", weights_only=True)
+    raw["a"]["dtype"] = "O"
+    torch.save(raw, tmp_path / "objects.pt")
+    with pytest.raises(CheckpointError, match="dtype object"):
+        load_checkpoint(tmp_path / "objects.pt")
+    import zipfile
+
+    with zipfile.ZipFile(tmp_path / "c.pt") as src, \
+            zipfile.ZipFile(tmp_path / "deflated.pt", "w", zipfile.ZIP_DEFLATED) as dst:
+        for info in src.infolist():
+            dst.writestr(info.filename, src.read(info))
+    with pytest.raises(CheckpointError, match="compressed archive members"):
+        load_checkpoint(tmp_path / "deflated.pt")
 
 
 # ----------------------------------------------------------------------------------------------------------------
