@@ -18,6 +18,8 @@ from deep.envs.base import NOMINAL_NEXT_OBS, NOMINAL_NEXT_STATE, EnvSpec, StepRe
 
 __all__ = ["validate_actions", "validate_delta", "SimulatorEnv"]
 
+_FLOAT32 = np.dtype(np.float32)
+
 
 def _is_integer_action(action: Any) -> bool:
     if isinstance(action, bool | np.bool_):
@@ -35,33 +37,34 @@ def validate_actions(spec: EnvSpec, actions: Sequence[Any]) -> list[Any]:
     float32 copy. Raises ValueError naming the agent and the problem otherwise (the conventions of
     :mod:`deep.envs.base`; nothing is clipped silently).
     """
-    if isinstance(actions, str | bytes) or not isinstance(actions, Sequence | np.ndarray):
+    if not isinstance(actions, (list, tuple)) and (  # noqa: UP038 — the tuple form is the faster isinstance
+        isinstance(actions, str | bytes) or not isinstance(actions, Sequence | np.ndarray)
+    ):
         raise ValueError(f"{spec.name}: actions must be a list of {spec.n_agents} per-agent actions, got {actions!r}")
     if len(actions) != spec.n_agents:
         raise ValueError(f"{spec.name}: expected {spec.n_agents} actions (one per agent), got {len(actions)}")
-    out: list[Any] = []
+    if spec.discrete:
+        return [_discrete_action(spec, i, action) for i, action in enumerate(actions)]
+    arrays: list[np.ndarray] = []
+    dims = spec.action_dims
     for i, action in enumerate(actions):
-        if spec.discrete:
-            if not _is_integer_action(action):
-                raise ValueError(
-                    f"{spec.name}: agent {i}'s discrete action must be an int in 0..{spec.action_dims[i] - 1}, "
-                    f"got {action!r}"
-                )
-            index = int(action)
-            if not 0 <= index < spec.action_dims[i]:
-                raise ValueError(
-                    f"{spec.name}: agent {i}'s action {index} is out of range 0..{spec.action_dims[i] - 1}"
-                )
-            out.append(index)
-        else:
-            try:
-                array = np.asarray(action, dtype=np.float64)
-            except (TypeError, ValueError) as error:
-                raise ValueError(f"{spec.name}: agent {i}'s action is not numeric: {action!r}") from error
-            if array.shape != (spec.action_dims[i],):
-                raise ValueError(
-                    f"{spec.name}: agent {i}'s action must have shape ({spec.action_dims[i]},), got {array.shape}"
-                )
+        if type(action) is np.ndarray and action.dtype is _FLOAT32 and action.shape == (dims[i],):
+            arrays.append(action)  # float32 → float64 is exact: the bounds test below reads the same numbers
+            continue
+        try:
+            array = np.asarray(action, dtype=np.float64)
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"{spec.name}: agent {i}'s action is not numeric: {action!r}") from error
+        if array.shape != (dims[i],):
+            raise ValueError(
+                f"{spec.name}: agent {i}'s action must have shape ({spec.action_dims[i]},), got {array.shape}"
+            )
+        arrays.append(array)
+    # One comparison chain per entry, in Python (actions have a handful of entries, where numpy's reductions
+    # cost more than the loop): a NaN fails it like an out-of-range entry; the agent and message are found after.
+    low, high = spec.action_low, spec.action_high
+    if not all(low <= x <= high for array in arrays for x in array.tolist()):
+        for i, array in enumerate(arrays):
             if not np.all(np.isfinite(array)):
                 raise ValueError(f"{spec.name}: agent {i}'s action has a non-finite entry: {array}")
             if np.any(array < spec.action_low) or np.any(array > spec.action_high):
@@ -69,8 +72,20 @@ def validate_actions(spec: EnvSpec, actions: Sequence[Any]) -> list[Any]:
                     f"{spec.name}: agent {i}'s action {array} is outside the bounds "
                     f"[{spec.action_low}, {spec.action_high}]"
                 )
-            out.append(array.astype(np.float32))
-    return out
+    return [array.copy() if array.dtype is _FLOAT32 else array.astype(np.float32) for array in arrays]
+
+
+def _discrete_action(spec: EnvSpec, i: int, action: Any) -> int:
+    """Agent ``i``'s discrete action as an ``int`` in 0..action_dims[i]−1 (ValueError otherwise)."""
+    if not _is_integer_action(action):
+        raise ValueError(
+            f"{spec.name}: agent {i}'s discrete action must be an int in 0..{spec.action_dims[i] - 1}, "
+            f"got {action!r}"
+        )
+    index = int(action)
+    if not 0 <= index < spec.action_dims[i]:
+        raise ValueError(f"{spec.name}: agent {i}'s action {index} is out of range 0..{spec.action_dims[i] - 1}")
+    return index
 
 
 def validate_delta(spec: EnvSpec, delta: Any) -> np.ndarray:
