@@ -1,6 +1,6 @@
 """Training throughput of the deep learners, as ratios against MADDPG measured in the same process.
 
-    python -m benchmarks.bench_deep [--quick] [--envs simple_spread,halfcheetah_2x3] [--algos ...]
+    python -m benchmarks.bench_deep [--quick] [--envs simple_spread,halfcheetah_2x3] [--algos ...] [--json FILE]
 
 For each environment (default: cooperative navigation ``simple_spread`` and multi-agent MuJoCo ``halfcheetah_2x3``,
 both under the "mid" noise of training) and each algorithm, with the paper's network sizes (Tables 2–3) on the CPU:
@@ -16,13 +16,16 @@ both under the "mid" noise of training) and each algorithm, with the paper's net
   buys).
 
 Prints a Markdown table. ``--quick`` shortens the measurement (seconds per row); numbers are noisy on a shared
-machine, which is why only ratios within one process are reported as the result.
+machine, which is why only ratios within one process are reported as the result. ``--json FILE`` also writes the
+CPU steps/s of every (env, algo) for ``are-ref sweep --estimate`` (``benchmarks/bench_deep.json`` is the file it
+reads by default; :func:`deep.sweep.estimate.write_throughput`).
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import sys
 import time
 from collections.abc import Sequence
 
@@ -100,7 +103,8 @@ class _Runner:
         self.env.close()
 
 
-def run(envs: Sequence[str], algos: Sequence[str], *, quick: bool) -> str:
+def run(envs: Sequence[str], algos: Sequence[str], *, quick: bool, record: dict[str, dict[str, float]] | None = None
+        ) -> str:
     """Measure and return the Markdown table. All learners of an environment are timed in interleaved blocks of
     100 steps (two update rounds each), and each reports its best block: a fair comparison under a varying load."""
     rounds, warmup = (3, 100) if quick else (10, 1100)
@@ -129,6 +133,8 @@ def run(envs: Sequence[str], algos: Sequence[str], *, quick: bool) -> str:
         base = res[("maddpg", True)].steps_per_cpu_second
         for algo in algos:
             m, loop = res[(algo, True)], res[(algo, False)]
+            if record is not None:
+                record.setdefault(env_name, {})[algo] = m.steps_per_cpu_second
             lines.append(
                 f"| {env_name} | {algo} | {m.steps_per_second:.0f} | {m.steps_per_cpu_second:.0f} | "
                 f"{m.steps_per_cpu_second / base:.2f} | {m.update_ms:.1f} | {loop.steps_per_cpu_second:.0f} | "
@@ -143,6 +149,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--envs", default="simple_spread,halfcheetah_2x3", help="comma-separated environment names")
     parser.add_argument("--algos", default=",".join(ORDER), help="comma-separated algorithms (maddpg first)")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (default: 1)")
+    parser.add_argument("--json", help="also write the CPU steps/s per (env, algo) for are-ref sweep --estimate")
     args = parser.parse_args(argv)
     algos = [a.strip() for a in args.algos.split(",") if a.strip()]
     unknown = [a for a in algos if a not in ALGORITHMS]
@@ -153,7 +160,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     algos.insert(0, "maddpg")
     torch.set_num_threads(args.threads)
     np.random.seed(0)  # noqa: NPY002 — nothing here draws from it; fixed for completeness
-    print(run([e.strip() for e in args.envs.split(",") if e.strip()], algos, quick=args.quick))
+    record: dict[str, dict[str, float]] = {}
+    print(run([e.strip() for e in args.envs.split(",") if e.strip()], algos, quick=args.quick, record=record))
+    if args.json:
+        from deep.sweep.estimate import write_throughput
+
+        how = (f"python -m benchmarks.bench_deep {' '.join(argv if argv is not None else sys.argv[1:])}: steps per "
+               f"second of this process's CPU time, {args.threads} torch thread(s), noise mid, batched networks")
+        print(f"throughput written to {write_throughput(args.json, record, how=how)}")
     return 0
 
 

@@ -88,3 +88,27 @@ def test_status_shows_each_run_and_whether_a_sweep_holds_the_folder(
         assert main(["sweep", str(SMOKE), "--status", "--out", str(out)]) == 0
     text = capsys.readouterr().out
     assert "a sweep is running on it" in text and f"{rids[1]}  running, 1 attempt(s)  host h2 node 99\n" in text
+
+
+def test_estimate_never_assumes_a_throughput(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Without --steps-per-second and without the measured file, --estimate refuses (exit 2) naming both fixes;
+    with the file (as benchmarks/bench_deep.py --json writes it) it reads it by default and says so."""
+    from deep.sweep import estimate
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(estimate, "default_throughput_file", lambda: None)
+    table1 = str(ROOT / "configs" / "table1.toml")
+    assert main(["sweep", table1, "--estimate"]) == 2
+    err = capsys.readouterr().err
+    assert "assumes none" in err and "benchmarks.bench_deep --json" in err and "--steps-per-second" in err
+    written = estimate.write_throughput(tmp_path / estimate.THROUGHPUT_FILE, {"*": {"*": 2000.0}}, how="test")
+    monkeypatch.setattr(estimate, "default_throughput_file", lambda: written)
+    assert main(["sweep", table1, "--estimate"]) == 0
+    out = capsys.readouterr().out
+    steps = 160 * 50 * (10_000 + 10 * 101)
+    assert f"{steps / 2000 / 3600:,.1f} CPU-hours" in out
+    assert "measured by benchmarks/bench_deep.py" in out and str(written) in out
+    assert main(["sweep", table1, "--estimate", "--steps-per-second", "1000"]) == 0
+    assert "(given: --steps-per-second)" in capsys.readouterr().out

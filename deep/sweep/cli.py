@@ -51,7 +51,8 @@ def add_sweep_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument(
         "--steps-per-second",
         metavar="FILE_OR_VALUE",
-        help="throughput for --estimate: a number or the JSON of benchmarks/bench_deep.py (default: 500, assumed)",
+        help="throughput for --estimate: steps per second of one run, or a JSON file (default: the file "
+        "`python -m benchmarks.bench_deep --json benchmarks/bench_deep.json` writes; without either, refused)",
     )
     p.add_argument("--cores", type=int, help="cores for --estimate's wall-clock figure (default: this machine's)")
     p.add_argument(

@@ -12,13 +12,18 @@ run does not set take the run function's defaults (``deep.train.TrainConfig``'s 
 ``episode_length`` the environments' default (:data:`DEFAULT_EPISODE_LENGTH`, Table 2's 50).
 
 Throughput is in environment steps per second of one run (one worker, ``torch.set_num_threads(1)``): a single
-number, or the JSON written by ``benchmarks/bench_deep.py``, read by :func:`load_throughput`.
+number given with ``--steps-per-second``, or a JSON file, by default the one ``benchmarks/bench_deep.py --json``
+writes (:data:`THROUGHPUT_FILE`, :func:`write_throughput`), read by :func:`load_throughput`. No figure is ever
+assumed: without either, the estimate refuses (:class:`ThroughputMissing`, exit code 2) and says how to get one.
+The estimate names where its figure comes from.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import platform
+import time
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,9 +37,13 @@ __all__ = [
     "CostEstimate",
     "CostRow",
     "DEFAULT_EPISODE_LENGTH",
+    "THROUGHPUT_FILE",
     "Throughput",
+    "ThroughputMissing",
+    "default_throughput_file",
     "estimate_cost",
     "load_throughput",
+    "write_throughput",
     "run_steps",
     "training_steps",
 ]
@@ -43,6 +52,36 @@ __all__ = [
 #: environment of :func:`deep.envs.make_env`.
 DEFAULT_EPISODE_LENGTH: int = ENV_DEFAULT_EPISODE_LENGTH
 _WRAPPERS = ("steps_per_second", "steps_per_s", "throughput")
+
+THROUGHPUT_FILE = Path("benchmarks") / "bench_deep.json"
+"""Where ``python -m benchmarks.bench_deep --json`` writes the measured throughput and where ``--estimate`` looks
+for it, relative to the current folder, then to the project's checkout."""
+
+
+class ThroughputMissing(ValueError):
+    """``--estimate`` has no throughput: neither ``--steps-per-second`` nor a measured file (a ValueError: the
+    command line's exit code 2)."""
+
+
+def default_throughput_file() -> Path | None:
+    """The measured throughput file (:data:`THROUGHPUT_FILE`) in the current folder, else in the checkout this
+    module belongs to; None when neither exists."""
+    for root in (Path.cwd(), Path(__file__).resolve().parents[2]):
+        if (root / THROUGHPUT_FILE).is_file():
+            return root / THROUGHPUT_FILE
+    return None
+
+
+def write_throughput(path: str | Path, table: Mapping[str, Mapping[str, float]], *, how: str) -> Path:
+    """Write ``table`` (env → algo → steps per second of one run) as :func:`load_throughput` reads it, with when,
+    where and how it was measured (``how``: the command and clock). Returns the path."""
+    rows = {str(e): {str(a): _number(v, f"{e}.{a}") for a, v in row.items()} for e, row in table.items()}
+    meta = {"measured": time.strftime("%Y-%m-%d %H:%M:%S %Z"), "machine": platform.node(),
+            "processor": platform.processor() or platform.machine(), "how": how}
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({"steps_per_second": rows, "measurement": meta}, indent=2) + "\n", encoding="utf-8")
+    return out
 
 
 @dataclass(frozen=True)
@@ -74,23 +113,37 @@ def _number(value: Any, where: str) -> float:
     return float(value)
 
 
-def load_throughput(spec: str | float | None, default: float = 500.0) -> Throughput:
-    """Throughput from a number, a number as text, a JSON file, or None (``default``, an assumption).
+def load_throughput(spec: str | float | None, default_file: str | Path | None = None) -> Throughput:
+    """Throughput from a number, a number as text, a JSON file, or — ``spec`` None — the measured file
+    (``default_file``, else :func:`default_throughput_file`). Raises :class:`ThroughputMissing` when there is
+    none, naming the two ways to give one; nothing is assumed.
 
     The JSON may be ``{env: {algo: steps_per_s}}``, ``{env: steps_per_s}``, either wrapped in a top-level
-    ``"steps_per_second"`` / ``"throughput"`` key, and each leaf may be ``{"steps_per_second": x}``.
+    ``"steps_per_second"`` / ``"throughput"`` key (beside which ``"measurement"`` may say when and how), and each
+    leaf may be ``{"steps_per_second": x}``.
     """
     if spec is None:
-        return Throughput({"*": {"*": float(default)}}, f"assumed {default:g} steps/s (no benchmark given)")
+        found = Path(default_file) if default_file is not None else default_throughput_file()
+        if found is None or not found.is_file():
+            raise ThroughputMissing(
+                f"--estimate needs a throughput and assumes none: no measured file {found or THROUGHPUT_FILE} "
+                f"(write it with `python -m benchmarks.bench_deep --json {THROUGHPUT_FILE}`, which measures every "
+                "learner on this machine) and no --steps-per-second (a number of environment steps per second of "
+                "one run, or such a JSON file)"
+            )
+        loaded = load_throughput(str(found))
+        return Throughput(loaded.table, f"the throughput measured by benchmarks/bench_deep.py in {loaded.source}")
     if isinstance(spec, (int, float)) and not isinstance(spec, bool):
-        return Throughput({"*": {"*": _number(spec, "--steps-per-second")}}, f"{spec:g} steps/s")
+        value = _number(spec, "--steps-per-second")
+        return Throughput({"*": {"*": value}}, f"{value:g} steps/s (given: --steps-per-second)")
     text = str(spec)
     try:
         value = float(text)
     except ValueError:
         pass
     else:
-        return Throughput({"*": {"*": _number(value, "--steps-per-second")}}, f"{value:g} steps/s")
+        value = _number(value, "--steps-per-second")
+        return Throughput({"*": {"*": value}}, f"{value:g} steps/s (given: --steps-per-second)")
     path = Path(text)
     if not path.is_file():
         raise ValueError(f"--steps-per-second {text!r} is neither a number nor a JSON file")
@@ -98,13 +151,18 @@ def load_throughput(spec: str | float | None, default: float = 500.0) -> Through
         raw = json.loads(path.read_text(encoding="utf-8"))
     except ValueError as err:
         raise ValueError(f"{path}: not valid JSON: {err}") from err
+    source = str(path)
+    if isinstance(raw, Mapping) and isinstance(raw.get("measurement"), Mapping):
+        m = raw["measurement"]
+        source = f"{path} (measured {m.get('measured', '?')} on {m.get('machine', '?')})"
+        raw = {k: v for k, v in raw.items() if k != "measurement"}
     if isinstance(raw, Mapping):
         for key in _WRAPPERS:
             if set(raw) == {key} or (key in raw and isinstance(raw[key], Mapping)):
                 raw = raw[key]
                 break
     if not isinstance(raw, Mapping):
-        return Throughput({"*": {"*": _number(raw, str(path))}}, str(path))
+        return Throughput({"*": {"*": _number(raw, str(path))}}, source)
     table: dict[str, dict[str, float]] = {}
     for env, row in raw.items():
         where = f"{path}: {env}"
@@ -112,7 +170,7 @@ def load_throughput(spec: str | float | None, default: float = 500.0) -> Through
             table[str(env)] = {str(a): _number(v, f"{where}.{a}") for a, v in row.items()}
         else:
             table[str(env)] = {"*": _number(row, where)}
-    return Throughput(table, str(path))
+    return Throughput(table, source)
 
 
 @dataclass(frozen=True)
