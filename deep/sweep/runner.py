@@ -41,6 +41,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from are_ref.cli_args import progress_bar
 from deep.sweep.cluster import RAY_SOCKET_SUFFIX, failure_kind, ray_session, ray_temp_dir
 from deep.sweep.config import RunSpec, SweepConfig
 from deep.sweep.runfns import RunFn, resolve_run_fn
@@ -293,7 +294,7 @@ def run_sweep(
     max_retries : retries per run after its first attempt (default ``config.max_retries``); at most
         ``1 + max_retries`` attempts in all, counted in the run folder over every invocation.
     resume : continue a sweep folder that already has runs (without it such a folder is refused).
-    progress : show a tqdm bar of runs done/running/failed.
+    progress : show a tqdm bar of runs done/running/failed (when stderr is a terminal).
     """
     retries = config.max_retries if max_retries is None else max_retries
     if isinstance(retries, bool) or not isinstance(retries, int) or retries < 0:
@@ -352,8 +353,6 @@ def _drive(
     ran: list[str],
 ) -> bool:
     """Submit ``todo`` and wait for it; returns whether it was interrupted (Ctrl-C)."""
-    from tqdm import tqdm
-
     runs_dir = sweep_dir / "runs"
     with ray_session(sweep_dir, address, num_cpus) as session:
         ray = session.ray
@@ -377,7 +376,9 @@ def _drive(
                 ran.append(spec.run_id)
 
         done = failed = finished = 0
-        bar = tqdm(total=len(todo), desc=f"sweep {config.name}", unit="run", disable=not progress, dynamic_ncols=True)
+        # drawn only when stderr is a terminal (a log file or a pipe gets none), and never with progress=False
+        bar = progress_bar(total=len(todo), enabled=None if progress else False, desc=f"sweep {config.name}",
+                           unit="run", dynamic_ncols=True)
         try:
             for spec in todo:
                 submit(spec)
