@@ -29,10 +29,11 @@ The smoothed equilibrium is the solution of the square system, per (i, s),
            V_i = x_i^\top M_i q_\tau + \tau\, \mathrm{KL}(q_\tau \| m) \;[- \lambda \rho_{env}], \quad
            [\text{pooled: } x_i^\top d_i(\lambda_i)\, q_\tau = \rho_{env}],
 
-with the pooled multiplier λ = sc·e^ℓ maximising the concave dual G(x, λ) over λ ≥ 0 (stationarity: the budget
-spent, xᵀ d(λ) q with d = ∂Φ/∂λ, equals ρ_env, written as −½ log(spent/ρ_env) = 0, nearly linear in ℓ; where λ = 0
-already leaves the budget slack, ℓ is pinned at log 1e-10). It has no corner left: q_τ is continuous in (x, V)
-everywhere and smooth except on the surface λ(c) = τ, where only its derivative jumps. The path (y, V, λ, log τ) is
+with the pooled multiplier λ maximising the concave dual G(x, λ) over λ ≥ 0: the complementarity of λ ≥ 0 and
+b(λ) = log(ρ_env / spent(λ)) ≥ 0 (spent = xᵀ d(λ) q, d = ∂Φ/∂λ, nonincreasing in λ) in Robinson's normal-map form
+b(λ(θ)) + min(θ, 0) = 0 with λ = sc (e^θ − 1)⁺: continuous through the switch between a binding and a slack budget,
+and nearly linear in θ for large λ (spent ≈ C λ⁻²). It has no corner left: q_τ is continuous in (x, V)
+everywhere and smooth except on the surface λ(c) = τ, where only its derivative jumps. The path (y, V, θ, log τ) is
 followed by pseudo-arclength continuation (predictor along the Jacobian's null vector, Newton–Broyden corrector), from
 τ = 10 (π ≈ the prior) down. Its limit points as τ → 0 are AREs: f_{i,τ} → f_i uniformly (|f_{i,τ} − f_i| ≤ τ r),
 and the logit response's entropy gap is at most τ log A_i.
@@ -83,7 +84,6 @@ _TAU_END = 1e-9
 _THRESHOLDS = (1e-3, 3e-2, 0.2)
 _REPAIRS = 4  # active-set pivots per tightening
 _TAU_DIRECT = 1e-6  # path points below this τ (one per decade) are also certified as they are
-_ELL_MIN = math.log(1e-10)  # the pooled multiplier's floor, λ = 1e-10 · sc
 
 
 @dataclass(frozen=True)
@@ -313,32 +313,18 @@ def _kl(q: Array, m: Array) -> Array:
     return np.maximum(np.sum(t, axis=1), 0.0)
 
 
-def _lam_of(ell: Array, sc: float) -> Array:
-    """λ = sc · e^ℓ, with ℓ clipped to [ℓ_min − 20, log 1e6] (Newton iterates may overshoot)."""
-    return sc * np.exp(np.clip(ell, _ELL_MIN - 20.0, math.log(1e6)))
+def _lam_of(theta: Array, sc: float) -> Array:
+    """The pooled multiplier of the normal-map variable θ: λ = sc (e^θ − 1) for θ > 0, λ = 0 for θ ≤ 0 (θ clipped
+    at log 1e6: Newton iterates may overshoot)."""
+    return sc * np.expm1(np.clip(theta, 0.0, math.log(1e6)))
 
 
-def _lam_rows(m: _Model, V: Array, pol: list[Array], nus: list[Array], ell: Array, spent: list[Array],
-              tau_abs: float) -> list[Array]:
-    """The pooled multiplier's equations (N agents × S states), in ℓ = log(λ / sc): −½ log(spent / ρ_env) where
-    the budget binds (spent = xᵀ d(λ) q, nonincreasing in λ: the dual G is concave), and ℓ − ℓ_min (λ ≈ 0) where
-    even λ = 0 leaves it slack. In ℓ the binding equation is nearly linear (spent ≈ C λ⁻² for large λ).
-    V (N, S) absolute, ell (N, S)."""
-    zero = np.zeros(m.S)
-    Ms, ds, cs = [], [], []
-    for i in range(m.N):
-        M0, d0 = m.stage_matrix(i, V[i], zero)
-        assert d0 is not None
-        Ms.append(M0)
-        ds.append(d0)
-        cs.append(np.einsum("sab,sa->sb", M0, pol[i]))
-    nat = m.nature_many(cs, nus, tau_abs, "lambda0")
-    out = []
-    for i in range(m.N):
-        spent0 = np.einsum("sa,sab,sb->s", pol[i], ds[i], nat[i][0])
-        binding = -0.5 * np.log(np.maximum(spent[i], 1e-300) / m.rho_env)
-        out.append(np.where(spent0 <= m.rho_env, ell[i] - _ELL_MIN, binding))
-    return out
+def _lam_rows(m: _Model, theta: Array, spent: list[Array]) -> list[Array]:
+    """The pooled multiplier's equations (N × S), Robinson's normal map of the complementarity
+    λ ≥ 0 ⊥ b(λ) = log(ρ_env / spent(λ)) ≥ 0 (spent = xᵀ d(λ) q is nonincreasing in λ: the dual is concave):
+    b(λ(θ)) + min(θ, 0) = 0, so θ > 0 is a binding budget (b = 0) and θ = −b(0) ≤ 0 a slack one (λ = 0). It is
+    continuous, and nearly linear in θ for large λ (spent ≈ C λ⁻², λ ≈ sc e^θ)."""
+    return [np.log(m.rho_env / np.maximum(spent[i], 1e-300)) + np.minimum(theta[i], 0.0) for i in range(m.N)]
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -526,7 +512,9 @@ class _Smoothed:
         V = z[self.V_idx] * m.sc
         Ms, ds, cs, nus = [], [], [], []
         for i in range(m.N):
-            lam = _lam_of(z[self.lam_idx[i]], m.sc) if m.pooled else None
+            # pooled: the environment rows at temperature λ + τ (the smoothing min_p γp·V + (λ + τ) d(p), which
+            # removes the corner λ = 0 where nature may move every row to the cheapest state)
+            lam = _lam_of(z[self.lam_idx[i]], m.sc) + tau * m.sc if m.pooled else None
             M, d = m.stage_matrix(i, V[i], lam, tau * m.sc)
             Ms.append(M)
             ds.append(d if d is not None else np.zeros(0))
@@ -556,8 +544,7 @@ class _Smoothed:
         out = np.empty(self.D)
         if m.pooled:
             spent = [np.einsum("sa,sab,sb->s", pol[i], ds[i], qs[i]) for i in range(m.N)]
-            nus = [m.views[i].joint_other(pol) for i in range(m.N)]
-            lam_rows = _lam_rows(m, z[self.V_idx] * m.sc, pol, nus, z[self.lam_idx], spent, tau * m.sc)
+            lam_rows = _lam_rows(m, z[self.lam_idx], spent)
         for i in range(m.N):
             g = gs[i] / m.sc
             out[self.y_idx[i]] = z[self.y_idx[i]] - (g[:, 1:] - g[:, :1])
@@ -569,21 +556,21 @@ class _Smoothed:
         return out
 
     def solve_lambda(self, z: Array, tau: float) -> None:
-        """Set the pooled ℓ entries of z to the roots of their equations at z's policy and values (bisection in ℓ
-        over [ℓ_min, log 1e6], vectorised over states: the budget spent is nonincreasing in λ); a start for
-        Newton's method, whose log-form equation is flat where λ is far below its root."""
+        """Set the pooled θ entries of z to the roots of their equations at z's policy and values (bisection in θ
+        over [0, log 1e6], vectorised over states: the budget spent is nonincreasing in λ; θ = −b(0) where λ = 0
+        leaves the budget slack): the start of Newton's method."""
         m = self.m
         pol = self.policy(z, tau)
         V = z[self.V_idx] * m.sc
         nus = [m.views[i].joint_other(pol) for i in range(m.N)]
-        lo = np.full((m.N, m.S), _ELL_MIN)
+        lo = np.zeros((m.N, m.S))
         hi = np.full((m.N, m.S), math.log(1e6))
 
-        def spent(ell: Array) -> Array:
+        def spent(theta: Array) -> Array:
             out = np.empty((m.N, m.S))
             cs, ds = [], []
             for i in range(m.N):
-                M, d = m.stage_matrix(i, V[i], _lam_of(ell[i], m.sc))
+                M, d = m.stage_matrix(i, V[i], _lam_of(theta[i], m.sc) + tau * m.sc)
                 assert d is not None
                 cs.append(np.einsum("sab,sa->sb", M, pol[i]))
                 ds.append(d)
@@ -592,13 +579,15 @@ class _Smoothed:
                 out[i] = np.einsum("sa,sab,sb->s", pol[i], ds[i], nat[i][0])
             return out
 
-        slack = spent(lo) <= m.rho_env
+        spent0 = spent(lo)
+        slack = spent0 <= m.rho_env
         for _ in range(45):
             mid = 0.5 * (lo + hi)
             above = spent(mid) > m.rho_env
             lo = np.where(above, mid, lo)
             hi = np.where(above, hi, mid)
-        z[self.lam_idx] = np.where(slack, _ELL_MIN, 0.5 * (lo + hi))
+        b0 = np.log(m.rho_env / np.maximum(spent0, 1e-300))
+        z[self.lam_idx] = np.where(slack, -b0, 0.5 * (lo + hi))
 
     def steps(self, w: Array) -> Array:
         tau = math.exp(float(w[-1]))
@@ -735,7 +724,7 @@ class _Exact:
             for i in range(m.N):
                 nu = np.clip(m.views[i].joint_other(pol), 0.0, None)
                 nus.append(nu / nu.sum(axis=1, keepdims=True))
-            lam_rows = _lam_rows(m, z[self.V_idx] * m.sc, pol, nus, z[self.lam_idx], spent, 0.0)
+            lam_rows = _lam_rows(m, z[self.lam_idx], spent)
         for i in range(m.N):
             g = gs[i] / m.sc
             c = np.einsum("sab,sa->sb", Ms[i], pol[i]) / m.sc

@@ -64,6 +64,17 @@ def test_perturb_own_keeps_its_exact_methods() -> None:
     assert res.method == "uniform" and res.converged
 
 
+def test_perturb_own_kl_restarts_find_a_pure_are_the_uniform_start_misses() -> None:
+    g = games.make("random", n_agents=2, n_states=4, n_actions=3, seed=149522, gamma=0.9)
+    spec = UncertaintySpec("kl", rho_int=1.5, rho_env=1.5, perturb_own=True)
+    tol = _tol(g)
+    brd = solve_are(g, spec, method="best_response_dynamics", tol=tol)
+    assert not brd.converged  # the round-robin dynamics from the uniform profile cycles
+    res = solve_are(g, spec, tol=tol)
+    assert res.method == "pure_search" and res.converged, res.message
+    assert all(np.all(np.isin(p, [0.0, 1.0])) for p in res.policy)
+
+
 def test_tracing_refuses_what_it_does_not_solve() -> None:
     g = games.make("random", n_agents=2, n_states=2, n_actions=2, seed=5)
     one = games.make("random", n_agents=1, n_states=2, n_actions=2, seed=5)
