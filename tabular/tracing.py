@@ -32,11 +32,12 @@ The smoothed equilibrium is the solution of the square system, per (i, s),
 with the pooled multiplier λ maximising the concave dual G(x, λ) over λ ≥ 0: the complementarity of λ ≥ 0 and
 b(λ) = log(ρ_env / spent(λ)) ≥ 0 (spent = xᵀ d(λ) q, d = ∂Φ/∂λ, nonincreasing in λ) in Robinson's normal-map form
 b(λ(θ)) + min(θ, 0) = 0 with λ = sc (e^θ − 1)⁺: continuous through the switch between a binding and a slack budget,
-and nearly linear in θ for large λ (spent ≈ C λ⁻²). It has no corner left: q_τ is continuous in (x, V)
-everywhere and smooth except on the surface λ(c) = τ, where only its derivative jumps. The path (y, V, θ, log τ) is
-followed by pseudo-arclength continuation (predictor along the Jacobian's null vector, Newton–Broyden corrector), from
-τ = 10 (π ≈ the prior) down. Its limit points as τ → 0 are AREs: f_{i,τ} → f_i uniformly (|f_{i,τ} − f_i| ≤ τ r),
-and the logit response's entropy gap is at most τ log A_i.
+and nearly linear in θ for large λ (spent ≈ C λ⁻²). The environment rows are smoothed the same way (rectangular:
+min_{p ∈ U(P_ab)} γ p·V + τ KL(p ‖ m); pooled: Φ at temperature λ + τ). No corner is left: q_τ is continuous in
+(x, V) everywhere and smooth except on the surface λ(c) = τ, where only its derivative jumps. The path
+(y, V, θ, log τ) is followed by pseudo-arclength continuation (predictor along the Jacobian's null vector,
+Newton–Broyden corrector), from τ = 10 (π ≈ the prior) down. Its limit points as τ → 0 are AREs:
+f_{i,τ} → f_i uniformly (|f_{i,τ} − f_i| ≤ τ r), and the logit response's entropy gap is at most τ log A_i.
 
 **Tightening.** Every point below τ = 0.3 is *tightened*: the supports of x_i(s), nature's regime at (i, s)
 (binding: λ(c) > τ, q is the exact tilt, a smooth function of (c, ν); slack: q is a mix on the face read off
@@ -44,7 +45,9 @@ q_τ, its own unknowns) are read off the point, and Newton's method solves the e
 them: g equal on the agent's support, c = Mᵀx equal on nature's face, V_i = value, the pooled λ condition. A
 solution with x ≥ 0, q ≥ 0, q ∈ U on slack faces, no off-support action better and no cheaper column for nature
 is a stage saddle point at every (i, s), and it is passed to :func:`tabular.exploitability.robust_exploitability`,
-which alone decides (computed from scratch, independently of this module).
+which alone decides (computed from scratch, independently of this module). A tightened solution that is not a saddle
+point is repaired (supports and faces pivoted, as in an active-set method) up to four times; path points below
+τ = 1e-6 are also certified as they are.
 
 **Guarantees.** None beyond the certificate: computing a general-sum equilibrium is PPAD-hard, and the path can in
 principle turn back or be lost (the result then says so, with the best certified candidate). The first-order
