@@ -9,6 +9,9 @@ registry name       scenario, agent_conf    agents
 ``walker2d_2x3``    Walker2d, ``2x3``       2 agents × 3 joints (right leg, left leg)
 ==================  ======================  =====================================================
 
+The paper gives the Cheetah partitions (2×3, 6×1) but not those of Swimmer and Walker: 2×1 and 2×3 are this
+project's choices (:data:`MAMUJOCO_TASKS`).
+
 Observations: MaMuJoCo's local observations with its default ``agent_obsk=1`` (each agent sees its own joints
 and those one edge away, and the global categories ``qpos, qvel`` of the root). Actions: the agent's joints'
 torques in [−1, 1]. Rewards: the single-agent task's reward (forward progress − control cost + healthy bonus),
@@ -47,10 +50,17 @@ from deep.envs.base import EnvSpec
 __all__ = ["MAMUJOCO_TASKS", "MaMuJoCoEnv", "QVEL_NOISE_REF", "QACC_NOISE_REF"]
 
 QVEL_NOISE_REF = 0.1
-"""σ_v, reference std of a velocity coordinate: Gymnasium's ``reset_noise_scale`` for HalfCheetah's qvel."""
+"""σ_v, reference std of a velocity coordinate: Gymnasium's ``reset_noise_scale`` for HalfCheetah's qvel. This
+project's choice, like σ_a and the ρ → noise-scale map of :mod:`deep.envs.noise`: the paper says ρ does "not
+directly set a fixed additive-noise scale" (§4.1) and gives none."""
 QACC_NOISE_REF = 1.0
-"""σ_a, reference std of an acceleration coordinate (per s²), applied as the impulse dt·a."""
+"""σ_a, reference std of an acceleration coordinate (per s²), applied as the impulse dt·a (this project's
+choice, see :data:`QVEL_NOISE_REF`)."""
 
+#: Registry name → (MaMuJoCo scenario, agent partition). The paper (§4.1, B.1.5) gives the partitions of the two
+#: Cheetah tasks (2×3, 6×1) but names "Swimmer" and "Walker" without one: Swimmer 2×1 and Walker 2×3 (one leg per
+#: agent) are this project's choices, each the only multi-agent partition gymnasium-robotics 1.4 defines for the
+#: robot (``obsk.get_parts_and_edges``).
 MAMUJOCO_TASKS: dict[str, tuple[str, str]] = {
     "halfcheetah_2x3": ("HalfCheetah", "2x3"),
     "halfcheetah_6x1": ("HalfCheetah", "6x1"),

@@ -50,9 +50,13 @@ from deep.envs.base import EnvSpec
 __all__ = ["MPE_SCENARIOS", "MPEScenario", "MPEEnv", "POS_NOISE_REF", "VEL_NOISE_REF"]
 
 POS_NOISE_REF = 0.02
-"""σ_ref of a position coordinate (world units; the arena is about [−1, 1]², an agent moves ≲ 0.2 per step)."""
+"""σ_ref of a position coordinate (world units; the arena is about [−1, 1]², an agent moves ≲ 0.2 per step).
+
+This project's choice, like every σ_ref and the ρ → noise-scale map of :mod:`deep.envs.noise`: the paper says ρ
+does "not directly set a fixed additive-noise scale" (§4.1) and gives none."""
 VEL_NOISE_REF = 0.05
-"""σ_ref of a velocity coordinate (world units per second; one step of full thrust changes it by up to 0.5)."""
+"""σ_ref of a velocity coordinate (world units per second; one step of full thrust changes it by up to 0.5);
+this project's choice (see :data:`POS_NOISE_REF`)."""
 
 
 @dataclass(frozen=True)

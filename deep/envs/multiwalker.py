@@ -53,7 +53,9 @@ __all__ = ["MultiwalkerEnv", "N_WALKERS", "BODY_VEL_NOISE_REF"]
 
 N_WALKERS = 3
 BODY_VEL_NOISE_REF = 0.05
-"""σ_ref of every body-velocity coordinate (m/s and rad/s; a walking hull moves at about 1 m/s)."""
+"""σ_ref of every body-velocity coordinate (m/s and rad/s; a walking hull moves at about 1 m/s). This project's
+choice, as is the ρ → noise-scale map of :mod:`deep.envs.noise`: the paper gives no noise scale ("These
+parameters do not directly set a fixed additive-noise scale", §4.1)."""
 
 _OWN_SENSORS = 24  # the first 24 entries of a walker's observation depend on its state only
 
