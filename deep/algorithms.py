@@ -23,6 +23,7 @@ from typing import Any
 
 import torch
 
+from are_ref.spec import UncertaintySpec
 from deep.are_ac import AREAC, EOM, GUM, IOM
 from deep.config import LearnerConfig
 from deep.envs.base import EnvSpec
@@ -31,7 +32,7 @@ from deep.m3ddpg import M3DDPG
 from deep.maddpg import MADDPG
 from deep.rmaddpg import RMADDPG
 
-__all__ = ["ALGORITHMS", "LEARNERS", "config_for", "make_learner", "parse_value"]
+__all__ = ["ALGORITHMS", "LEARNERS", "config_for", "make_learner", "parse_value", "spec_overrides"]
 
 LEARNERS: dict[str, type[MultiAgentLearner]] = {
     "are_ac": AREAC,
@@ -104,6 +105,35 @@ def config_for(name: str, overrides: Mapping[str, Any] | None = None) -> Learner
             )
         values[key] = parse_value(fields[key], raw)
     return config_cls(**values)
+
+
+def spec_overrides(name: str, spec: UncertaintySpec) -> dict[str, Any]:
+    """The config fields of robust learner ``name`` that a core :class:`are_ref.spec.UncertaintySpec` sets: the
+    family, the radii, the structure (ARE-AC and its ablations), a source switched off (``None``) as
+    ``interaction=False`` / ``environment=False`` (ARE-AC; R-MADDPG has no interaction source). ValueError for a
+    learner without a nature, for ``perturb_own`` and for ``pooled`` (solver options only), and for a spec that
+    contradicts the variant (GUM is ``rectangular`` with both sources; EOM has no interaction, IOM no environment)."""
+    cls = _check_name(name)
+    fields = {f.name for f in dataclasses.fields(cls.config_class)}
+    if "rho_env" not in fields:
+        raise ValueError(f"{name} has no nature: an uncertainty spec does not apply")
+    if spec.perturb_own:
+        raise ValueError("perturb_own is a solver option; the deep learners perturb the others' play only")
+    out: dict[str, Any] = {"family": spec.family}
+    if spec.rho_int is not None:
+        out["rho_int"] = spec.rho_int
+    if spec.rho_env is not None:
+        out["rho_env"] = spec.rho_env
+    if "structure" in fields:
+        out["structure"] = spec.structure
+        out["interaction"], out["environment"] = spec.interaction_on, spec.environment_on
+    elif spec.interaction_on or not spec.environment_on:
+        raise ValueError(f"{name} perturbs the environment only: need rho_int=None and a rho_env")
+    variant = getattr(cls, "variant", {})
+    wrong = {k: out[k] for k, v in variant.items() if k in out and out[k] != v}
+    if wrong:
+        raise ValueError(f"{name} is defined by {variant}; the spec asks for {wrong}")
+    return out
 
 
 def make_learner(

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from are_ref.spec import UncertaintySpec
 from deep.config import RobustConfig
 from deep.learner import MultiAgentLearner
 from deep.records import TensorBatch
@@ -62,7 +63,9 @@ class RMADDPG(MultiAgentLearner):
     def _build_extra(self) -> None:
         cfg = self.config
         assert isinstance(cfg, RMADDPGConfig)
-        self.rho_env, self.rho_int, self.family = cfg.rho_env, None, cfg.family
+        self.uncertainty = UncertaintySpec(family=cfg.family, rho_int=None, rho_env=cfg.rho_env,
+                                           structure="rectangular")  # one source: the structures coincide
+        self.rho_env, self.rho_int, self.family = self.uncertainty.rho_env, None, self.uncertainty.family
         self.build_robust_parts(int_dim=0, env_dim=self.nature_env_dim(extra=1), joint=False, condition_dim=0,
                                 dynamics=not self.finite, behaviour=False)
 

@@ -93,3 +93,25 @@ def test_the_simulators_record_the_nominal_next_state_before_the_push() -> None:
 def test_the_hierarchy_game_is_in_the_suite() -> None:
     assert make_game(HIERARCHY_GAME).name == HIERARCHY_GAME
     assert make_game(HIERARCHY_GAME, gamma=0.9).gamma == 0.9
+
+
+def test_a_core_spec_configures_the_robust_learners() -> None:
+    from deep.algorithms import spec_overrides
+
+    env = make_env("tabular:two_state", noise=None, seed=0)
+    spec = UncertaintySpec(family="entropy", rho_int=0.2, rho_env=0.4, structure="rectangular")
+    learner = make_learner("are_ac", env.spec, spec_overrides("are_ac", spec), seed=0)
+    assert isinstance(learner, AREAC) and learner.uncertainty == spec
+    eom = make_learner("eom", env.spec, spec_overrides("eom", UncertaintySpec(rho_env=0.3)), seed=0)
+    assert isinstance(eom, AREAC) and eom.uncertainty.rho_int is None and eom.uncertainty.rho_env == 0.3
+    with pytest.raises(ValueError, match="gum"):
+        spec_overrides("gum", UncertaintySpec(rho_int=0.1, rho_env=0.1, structure="sequential"))
+    with pytest.raises(ValueError, match="nature"):
+        spec_overrides("maddpg", spec)
+    with pytest.raises(ValueError, match="perturb_own"):
+        spec_overrides("are_ac", UncertaintySpec(rho_int=0.1, perturb_own=True))
+    with pytest.raises(ValueError, match="pooled"):
+        make_learner("are_ac", env.spec, spec_overrides("are_ac", UncertaintySpec(rho_int=0.1, rho_env=0.1,
+                                                                                  structure="pooled")))
+    rm = make_learner("rmaddpg", env.spec, spec_overrides("rmaddpg", UncertaintySpec(rho_env=0.2)), seed=0)
+    assert rm.rho_env == 0.2 and rm.rho_int is None
