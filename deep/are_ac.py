@@ -19,8 +19,12 @@ What nature perturbs (``docs/formulation.md``), always inside the set by constru
   entropy is Eq. 23 — and at rollout time a physical shift with ‖δ/σ_ref‖ < √(2ρ_env), σ_ref the environment's
   ``noise_scale``.
 
-The critic target is the worst case over both sets for each sampled transition — on finite games the
-``rectangular`` fixed point of ``formulation.md``, which the exact tabular solver computes:
+How the two adversaries combine is ``structure`` (``are_ref.spec.UncertaintySpec``; ``docs/formulation.md``):
+``sequential`` (the default, the paper's hierarchy of Eq. 9–10) — the interaction adversary answers agent i's
+nominal value Q_nom(s, a) = R + γ E_{s'∼P} V̲(s'), learned by a nominal critic on the unperturbed next states
+(:meth:`AREAC.nominal_target`), and the environment adversary then answers the robust critic per executed joint
+action; ``rectangular`` — both answer the robust critic (the product set). The critic target is, for each sampled
+transition (on finite games the fixed point of the structure's operator, which the exact tabular solver computes):
 
 .. math::
 
@@ -28,11 +32,14 @@ The critic target is the worst case over both sets for each sampled transition �
     \underline V'_i(x) = \mathbb{E}_{a'_i \sim \pi'_i(\cdot \mid x),\; b \sim q_i(\cdot \mid x)} Q'_i(x, a'_i, b),
 
 with s̃' the next state under P̄_ξi (finite games: the expectation Σ_{s'} P̄(s' | s, a) V̲'_i(s')). Nature descends the
-same quantity: δ_ω by Eq. 18 (exact expectation, or the score-function form ∇log q · Q with sampled joint
-actions), P_ξ by Eq. 19 (its exact expectation over a finite next-state set, or its reparameterised form through the
-Gaussian ball). The actor ascends Q_i against q_i (Eq. 17/22; continuous: the deterministic policy gradient).
+same quantity (δ_ω: of the nominal critic under ``sequential``): δ_ω by Eq. 18 (exact expectation, or the
+score-function form ∇log q · Q with sampled joint actions), P_ξ by Eq. 19 (its exact expectation over a finite
+next-state set, or its reparameterised form through the Gaussian ball; the physical push of the simulator by Eq. 19's
+score function on the pushes it made, :meth:`deep.nature.NaturePerturbations.physical_push_loss`). The actor
+ascends Q_i against q_i (Eq. 17/22; continuous: the deterministic policy gradient).
 
-Ablations (Fig. 5) are configurations: GUM — one adversary outputs both perturbations jointly, no conditioning;
+Ablations (Fig. 5) are configurations: GUM — the max-of-both: one adversary outputs both perturbations jointly
+against the robust critic over the ``rectangular`` set, no conditioning (so ARE-AC and GUM differ by the hierarchy);
 EOM — the interaction source off (environment only); IOM — the environment source off (interaction only).
 
 ``adversary_solver = "exact"`` (finite games) replaces the learned adversaries by the exact inner solver

@@ -32,8 +32,9 @@ state, Σ_{s'} P̄(s' | s, a) V(s'), with V evaluated once per update at every s
 Rollouts (Alg. 1 lines 3–13). In episode e nature k = e mod N is active: when a learner has natures and
 ``adversarial_rollouts`` is on, the others' executed actions come from nature k's interaction perturbation and the
 transition from its environment perturbation (the kernel row, or the physical state through
-``perturb_physical_state``). The behaviour probability of each executed discrete action — (π_i + δ_i)(a_i) of
-Eq. 17, with ε-exploration — is stored for the ratio of Eq. 17/22.
+``perturb_physical_state``: the ball map of a Gaussian sample, stored for Eq. 19's score function). The behaviour
+probability of each intended discrete action — (π_i + δ_i)(a_i) of Eq. 17, with ε-exploration — is stored for the
+ratio of Eq. 17/22 (injected noise may execute another action; the critics see the executed one).
 """
 
 from __future__ import annotations

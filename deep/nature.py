@@ -3,7 +3,9 @@ actions, the environment perturbation of the next state, and their rollout-time 
 
 Discrete actions: nature tilts ν_i (kl) or the uniform (entropy) by its scores inside the set
 (:func:`deep.adversary.kl_ball_tilt`). Continuous actions and states: nature shifts within the Gaussian KL ball
-(:func:`deep.adversary.gaussian_ball_shift`). :class:`NaturePerturbations` is a base of
+(:func:`deep.adversary.gaussian_ball_shift`); at rollout the environment adversary pushes the simulator by the ball
+map of a Gaussian sample whose mean its physical head outputs, and :meth:`NaturePerturbations.physical_push_loss`
+trains that head by Eq. 19's score function on the pushes it made. :class:`NaturePerturbations` is a base of
 :class:`deep.learner.MultiAgentLearner`, which builds the networks (``nature``, ``behaviour``, ``dynamics``) and sets
 the radii and the family these methods read; without a nature they return the nominal play.
 """
