@@ -10,10 +10,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from are_ref import Game
-from deep.algorithms import make_learner
+from are_ref import Game, UncertaintySpec
+from deep.algorithms import make_learner, spec_overrides
 from deep.are_ac import AREAC
-from deep.crossval.settings import ROBUST_LEARNERS, learner_structure
+from deep.crossval.settings import ROBUST_LEARNERS, learner_structure, spec_for
 from deep.envs.tabular import TabularEnv
 from deep.learner import MultiAgentLearner
 from deep.records import TensorBatch
@@ -80,8 +80,13 @@ def _overrides(learner: str, family: str, rho: float, extra: dict[str, Any] | No
         "learning_starts": 64, "update_every": 10, "epsilon_decay": 500.0,
     }
     if learner in ROBUST_LEARNERS or learner == "rmaddpg":
-        out |= {"rho_int": rho, "rho_env": rho, "family": family, "adversary_hidden": (32,),
-                "dynamics_hidden": (16,), "behaviour_hidden": (16,), "entropy_samples": 4096}
+        # the sets from the core's spec (the one the tabular side is solved under), not a re-parsed triple
+        if learner == "rmaddpg":
+            spec = UncertaintySpec(family=family, rho_int=None, rho_env=rho)
+        else:
+            spec = spec_for(learner, family, rho, str((extra or {}).get("structure", "sequential")))
+        out |= spec_overrides(learner, spec) | {"adversary_hidden": (32,), "dynamics_hidden": (16,),
+                                                "behaviour_hidden": (16,), "entropy_samples": 4096}
     return out | (extra or {})
 
 
