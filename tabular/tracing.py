@@ -86,6 +86,8 @@ _TAU_TIGHTEN = 0.3
 _TAU_END = 1e-9
 _THRESHOLDS = (1e-3, 3e-2, 0.2)
 _REPAIRS = 4  # active-set pivots per tightening
+_CORRECTOR_TOL = 1e-9
+_SOFT_SWITCH = True  # nature's (and the rows') temperature a C¹ blend of max(τ, λ) (else the max itself)
 _TAU_DIRECT = 1e-6  # path points below this τ (one per decade) are also certified as they are
 
 
@@ -170,7 +172,8 @@ class _Model:
             assert lam is not None
             ph = pooled_phi(self.R[i], self.P[i], self.gamma, V, np.maximum(lam, 0.0), self.spec.family)
             out = (ph.phi, ph.d)
-        elif tau_abs > 0.0 and self.spec.environment_on and self.rho_env > 0.0 and self.gamma > 0.0:
+        elif self.spec.environment_on and self.rho_env > 0.0 and self.gamma > 0.0:
+            # each row's worst case (τ = 0: exact, as environment_worst_case, warm-started) or its smoothing
             rows = self.P[i].reshape(-1, self.S)
             cost = np.broadcast_to(self.gamma * V, rows.shape)
             p, d, _ = self.smooth_min(cost, rows, self.rho_env, tau_abs, f"env{i}")
@@ -208,6 +211,42 @@ class _Model:
             return nu, np.zeros(B), np.zeros(B)
         return self.smooth_min(c, nu, self.rho_int, tau_abs, slot)
 
+    def exact_min(self, c: Array, nu: Array, rho: float, slot: str) -> tuple[Array, Array, Array]:
+        """argmin_{q ∈ U(ν, ρ)} c·q (``worst_case``'s problem), its KL and the multiplier λ, warm-started.
+
+        Slack rows (r ≥ −log m(argmin c): the ball holds the argmin face) get m restricted to the argmin set and
+        λ = 0, as in ``worst_case``; binding rows the tilt with KL = r by Newton's method in log λ from the previous
+        call's λ (the tightening's Jacobians re-evaluate nearly the same rows many times); rows without a warm
+        start, or where Newton does not meet |KL − r| ≤ 1e-13 r, are solved by ``worst_case``."""
+        B = c.shape[0]
+        m, r = self.radius(nu, rho)
+        supp = m > 0
+        cmin = np.min(np.where(supp, c, np.inf), axis=1, keepdims=True)
+        at = supp & (c == cmin)
+        mass = np.sum(np.where(at, m, 0.0), axis=1)
+        slack = r >= -np.log(np.maximum(mass, 1e-300))
+        q = np.where(at, m, 0.0) / np.maximum(mass, 1e-300)[:, None]
+        lam = np.zeros(B)
+        bind = ~slack
+        key = ("exact " + slot, B, c.shape[1])
+        if np.any(bind):
+            warm = self._t_warm.get(key)
+            t0 = warm[bind] if warm is not None else np.full(int(bind.sum()), np.nan)
+            with np.errstate(divide="ignore"):
+                logm = np.where(supp[bind], np.log(np.where(supp[bind], m[bind], 1.0)), -np.inf)
+            shift = np.where(supp[bind], c[bind] - cmin[bind], 0.0)
+            qb, _, tb, ok = _tilt_newton(shift, logm, r[bind], t0, 0.0)
+            if not np.all(ok):
+                rows = np.flatnonzero(bind)[~ok]
+                wc = worst_case(c[rows], nu[rows], rho, self.spec.family)
+                qb[~ok] = wc.p
+                tb[~ok] = wc.multiplier
+            q[bind] = qb
+            lam[bind] = tb
+        t_all = np.where(lam > 0, lam, np.nan)
+        self._t_warm[key] = t_all
+        return q, _kl(q, m), lam
+
     def smooth_min(self, c: Array, nu: Array, rho: float, tau_abs: float, slot: str) -> tuple[Array, Array, Array]:
         """argmin_{q ∈ U(ν, ρ)} c·q + τ KL(q ‖ m) for every row (the family's set; m its base), its KL and t − τ.
 
@@ -216,12 +255,32 @@ class _Model:
         previous call's t (``slot`` names the batch), cold rows from ``worst_case``'s multiplier."""
         B = c.shape[0]
         if tau_abs <= 0.0:
-            wc = worst_case(c, nu, rho, self.spec.family)
-            q = np.asarray(wc.p)
-            return q, _kl(q, self.base(nu)), np.asarray(wc.multiplier, dtype=np.float64)
+            return self.exact_min(c, nu, rho, slot)
         m, r = self.radius(nu, rho)
         with np.errstate(divide="ignore"):
             logm = np.where(m > 0, np.log(np.where(m > 0, m, 1.0)), -np.inf)
+        if _SOFT_SWITCH:
+            # t = a C¹ blend of max(τ, λ(c)): τ for λ ≤ τ/2, λ for λ ≥ 3τ/2, τ + (λ − τ/2)²/(2τ) between (≥ λ,
+            # so the tilt stays in the ball): smooth through the switch λ(c) = τ; rows whose tilt at τ/2 is in
+            # the ball have λ(c) ≤ τ/2 and need no multiplier
+            shift = np.where(m > 0, c - np.min(np.where(m > 0, c, np.inf), axis=1, keepdims=True), 0.0)
+
+            def tilt(tt: Array) -> Array:
+                a = logm - shift / tt[:, None]
+                a -= np.max(a, axis=1, keepdims=True)
+                e = np.exp(a)
+                out: Array = e / e.sum(axis=1, keepdims=True)
+                return out
+
+            lam = np.zeros(B)
+            near = _kl(tilt(np.full(B, 0.5 * tau_abs)), m) > r
+            if np.any(near):
+                lam[near] = self.exact_min(c[near], nu[near], rho, "soft " + slot)[2]
+            with np.errstate(invalid="ignore"):
+                blend = tau_abs + (lam - 0.5 * tau_abs) ** 2 / (2.0 * tau_abs)
+            t = np.where(lam <= 0.5 * tau_abs, tau_abs, np.where(lam >= 1.5 * tau_abs, lam, blend))
+            q = tilt(t)
+            return q, _kl(q, m), np.maximum(lam - tau_abs, 0.0)
         a = logm - (c - np.min(np.where(m > 0, c, np.inf), axis=1, keepdims=True)) / tau_abs
         a -= np.max(a, axis=1, keepdims=True)
         e = np.exp(a)
@@ -301,7 +360,8 @@ def _tilt_newton(shift: Array, logm: Array, r: Array, t0: Array, tau: float,
         with np.errstate(over="ignore", divide="ignore"):
             step = np.where(var > 0, f * ta[:, 0] ** 2 / np.where(var > 0, var, 1.0), np.inf)
         un = np.log(ta[:, 0]) + np.clip(step, -2.0, 2.0)
-        un = np.where(un <= math.log(tau), 0.5 * (np.log(ta[:, 0]) + math.log(tau)), un)
+        if tau > 0.0:
+            un = np.where(un <= math.log(tau), 0.5 * (np.log(ta[:, 0]) + math.log(tau)), un)
         upd = idx[~conv]
         t[upd] = np.exp(un[~conv])
         active = np.zeros_like(active)
@@ -910,6 +970,7 @@ def _follow(model: _Model, search: _Search, seed: int, max_iter: int) -> tuple[b
     step, step_max, step_min = 0.5, 3.0, 1e-5
     path_its = 0
     next_direct = _TAU_DIRECT
+    last_sig, last_tau = b"", math.inf
     while True:
         if time.process_time() > search.deadline:
             return False, last, f"time budget spent (reached tau = {math.exp(w[-1]):.2g})"
@@ -923,7 +984,7 @@ def _follow(model: _Model, search: _Search, seed: int, max_iter: int) -> tuple[b
         def GJ(v: Array, Gv: Array, t_dir: Array = t_dir) -> Array:
             return np.vstack([sm.jac(v, Gv[:-1]), t_dir[None, :]])
 
-        wn, ok, its = _newton(G, GJ, wp, 8, 1e-9, search.deadline)
+        wn, ok, its = _newton(G, GJ, wp, 8, _CORRECTOR_TOL, search.deadline)
         search.iterations += its
         path_its += 1
         if not ok or abs(wn[-1] - w[-1]) > 3.0:
@@ -940,8 +1001,13 @@ def _follow(model: _Model, search: _Search, seed: int, max_iter: int) -> tuple[b
         last = sm.policy(w[:-1], tau)
         if tau < _TAU_END:
             return False, last, "reached tau = 1e-9 without a certified equilibrium"
-        if tau <= _TAU_TIGHTEN and _tighten(model, sm, w, search):
-            return True, last, f"tightened at tau = {tau:.2g}"
+        if tau <= _TAU_TIGHTEN:
+            # tighten where the supports read off the path changed, or τ halved, since the last attempt
+            sig = b"".join((p >= 3e-2 * p.max(axis=1, keepdims=True)).tobytes() for p in last)
+            if sig != last_sig or tau <= 0.5 * last_tau:
+                last_sig, last_tau = sig, tau
+                if _tighten(model, sm, w, search):
+                    return True, last, f"tightened at tau = {tau:.2g}"
         if tau <= next_direct:
             # deep on the path the smoothed equilibrium itself is within O(τ) of one: certify it as it is (the
             # tightening's supports can be wrong where an action's weight tends to 0 only slowly)

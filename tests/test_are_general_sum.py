@@ -102,9 +102,10 @@ def test_an_exhausted_budget_says_so_and_returns_a_certified_candidate() -> None
 
 
 @pytest.mark.parametrize("family", ["kl", "entropy"])
-def test_smoothed_nature_is_the_gibbs_tilt_at_max_tau_lambda(family: str) -> None:
-    """q_τ = argmin_{q ∈ U} c·q + τ KL(q ‖ m): in the set always; equal to worst_case's answer where its
-    multiplier exceeds τ; within τ·r of its value; and worst_case's answer itself at τ = 0."""
+def test_smoothed_nature_is_a_gibbs_tilt_in_the_set_and_exact_where_the_constraint_binds(family: str) -> None:
+    """q_τ = the tilt of m at t ≥ max(τ, λ(c)) (a C¹ blend of the max): in the set always; worst_case's answer
+    where its multiplier λ ≥ 3τ/2; within 1.5 τ r of its value; and worst_case's answer itself at τ = 0 (the
+    warm-started exact path, also after a warm start from other rows)."""
     g = games.make("random", n_agents=2, n_states=1, n_actions=3, seed=1)
     model = _Model(g, UncertaintySpec(family, rho_int=0.7, rho_env=None))  # type: ignore[arg-type]
     rng = np.random.default_rng(0)
@@ -115,13 +116,14 @@ def test_smoothed_nature_is_the_gibbs_tilt_at_max_tau_lambda(family: str) -> Non
     for tau in (1.0, 0.1, 1e-3):
         q, d, excess = model.nature(c, nu, tau)
         assert np.all(in_set(q, nu, 0.7, family, atol=1e-9))
-        bind = wc.multiplier > tau
+        bind = wc.multiplier >= 1.5 * tau
         np.testing.assert_allclose(q[bind], wc.p[bind], atol=1e-10)
-        assert np.all(excess[~bind] == 0.0)
+        assert np.all(excess[wc.multiplier <= tau] == 0.0)
         value = np.sum(c * q, axis=1)
         assert np.all(value >= wc.value - 1e-9)
-        assert np.all(value + tau * d <= wc.value + tau * r + 1e-9)
+        assert np.all(value <= wc.value + 1.5 * tau * r + 1e-9)
         assert np.all(d <= r + 1e-9)
-    q0, _, lam0 = model.nature(c, nu, 0.0)
-    np.testing.assert_array_equal(q0, wc.p)
-    np.testing.assert_array_equal(lam0, wc.multiplier)
+    for rows in (slice(0, 200), slice(100, 200), slice(0, 100)):  # cold, then warm from other rows
+        q0, _, lam0 = model.nature(c[rows], nu[rows], 0.0, slot="exact-test")
+        np.testing.assert_allclose(q0, wc.p[rows], atol=1e-11)
+        np.testing.assert_allclose(lam0, wc.multiplier[rows], rtol=1e-9, atol=1e-12)
