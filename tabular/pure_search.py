@@ -116,7 +116,7 @@ def pure_search(
         last = [p.copy() for p in policy]
         if not fixed:
             continue
-        cert = robust_exploitability(game, policy, spec, eps=min(1e-8, 0.01 * tol), tol=min(1e-10, 0.01 * tol))
+        cert = robust_exploitability(game, policy, spec, eps=0.01 * tol, tol=min(1e-10, 0.01 * tol))
         if best is None or cert.total < best[1].total:
             best = ([p.copy() for p in policy], cert)
         if cert.certified and cert.total <= tol:

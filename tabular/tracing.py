@@ -876,7 +876,9 @@ class _Exact:
 
 
 def _certify(game: Game, spec: UncertaintySpec, policy: list[Array], tol: float) -> tuple[ExploitabilityResult, bool]:
-    cert = robust_exploitability(game, policy, spec, eps=min(1e-8, 0.01 * tol), tol=min(1e-10, 0.01 * tol))
+    # ε = tol/100: the certificate's accuracy stays a small fraction of tol, and the pooled best response (a branch
+    # and bound whose inner tolerance has a floor) still meets its stopping rule, which ε = 1e-8 can ask it not to
+    cert = robust_exploitability(game, policy, spec, eps=0.01 * tol, tol=min(1e-10, 0.01 * tol))
     return cert, bool(cert.certified and cert.total <= tol)
 
 
