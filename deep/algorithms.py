@@ -3,8 +3,8 @@
 ========== ===================================================================== ==========================
 name       what                                                                  module
 ========== ===================================================================== ==========================
-are_ac     ARE-AC, Alg. 1: interaction + environment adversaries, hierarchical   :mod:`deep.are_ac`
-gum        ablation: one joint adversary, no hierarchy / conditioning            :mod:`deep.are_ac`
+are_ac     ARE-AC, Alg. 1: the hierarchy (sequential) of the two adversaries     :mod:`deep.are_ac`
+gum        ablation: the max-of-both, one joint adversary (rectangular)          :mod:`deep.are_ac`
 eom        ablation: environment source only                                     :mod:`deep.are_ac`
 iom        ablation: interaction source only                                     :mod:`deep.are_ac`
 maddpg     MADDPG (Lowe et al. 2017)                                             :mod:`deep.maddpg`
