@@ -188,20 +188,15 @@ class _Model:
         return out
 
     def base(self, nu: Array) -> Array:
-        """The KL ball's base m: ν (kl) or uniform (entropy)."""
-        if self.spec.family == "kl":
-            return nu
-        return np.full_like(nu, 1.0 / nu.shape[1])
+        """The KL ball's base m of the family's set around ν (ν for kl, uniform for entropy; are_ref.sets)."""
+        return self.spec.set_family.kl_ball(nu, 0.0)[0]
 
     def radius(self, nu: Array, rho: float | None = None) -> tuple[Array, Array]:
         """The KL ball (base m (B, n), radius r (B,)) of the family's set of radius ρ (default ρ_int) around ν."""
         rho_v = self.rho_int if rho is None else rho
-        assert rho_v is not None
-        if self.spec.family == "kl":
-            return nu, np.full(nu.shape[0], rho_v)
-        n = nu.shape[1]
-        m = np.full_like(nu, 1.0 / n)
-        return m, np.maximum(rho_v + _kl(nu, m), 0.0)
+        if rho_v is None:
+            raise ValueError("radius: the interaction source is off, so there is no interaction ball")
+        return self.spec.set_family.kl_ball(nu, rho_v)
 
     def nature(self, c: Array, nu: Array, tau_abs: float, slot: str = "main") -> tuple[Array, Array, Array]:
         """q_τ (B, n), KL(q_τ ‖ m) (B,) and t − τ ≥ 0 (B,) for costs c (B, n) and nominal ν; τ = 0: the exact
