@@ -64,17 +64,17 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
 from are_ref.game import Game
-from are_ref.operators import environment_worst_case, pooled_phi
 from are_ref.spec import UncertaintySpec
-from are_ref.worst_case import in_set, worst_case
+from are_ref.worst_case import in_set
+from tabular.continuation import coloured_jacobian, newton, pattern, tangent
 from tabular.exploitability import ExploitabilityResult, robust_exploitability
+from tabular.tracing_model import TracingModel, lam_of, pooled_multipliers
 
 __all__ = ["TracingResult", "tracing_applies", "solve_tracing"]
 
@@ -87,7 +87,6 @@ _TAU_END = 1e-9
 _THRESHOLDS = (1e-3, 3e-2, 0.2)
 _REPAIRS = 4  # active-set pivots per tightening
 _CORRECTOR_TOL = 1e-9
-_SOFT_SWITCH = True  # nature's (and the rows') temperature a C¹ blend of max(τ, λ) (else the max itself)
 _TAU_DIRECT = 1e-6  # path points below this τ (one per decade) are also certified as they are
 
 
@@ -133,390 +132,13 @@ def tracing_applies(game: Game, spec: UncertaintySpec) -> bool:
 
 
 # ----------------------------------------------------------------------------------------------------
-# The stage pieces
-
-
-class _Model:
-    """Per-agent arrays and the stage pieces: M_i(V, λ), nature's (smoothed or exact) answer."""
-
-    def __init__(self, game: Game, spec: UncertaintySpec) -> None:
-        self.game, self.spec = game, spec
-        self.N, self.S, self.gamma = game.n_agents, game.n_states, float(game.gamma)
-        self.counts = tuple(game.action_counts)
-        self.views = [game.agent_view(i) for i in range(self.N)]
-        self.R = [np.asarray(v.rewards, dtype=np.float64) for v in self.views]
-        self.P = [np.asarray(v.transitions, dtype=np.float64) for v in self.views]
-        self.n_other = [int(r.shape[2]) for r in self.R]
-        self.sc = 1.0 + float(np.ptp(game.rewards)) / (1.0 - self.gamma)
-        self.pooled = bool(spec.structure == "pooled" and spec.environment_on and spec.rho_env
-                           and self.gamma > 0)
-        self.rho_env = float(spec.rho_env) if spec.rho_env is not None else 0.0
-        self.rho_int = spec.rho_int
-        self._cache: list[dict[tuple[bytes, bytes, float], tuple[Array, Array | None]]] = [
-            {} for _ in range(self.N)]
-        self._t_warm: dict[tuple[str, int, int], Array] = {}  # nature's last tilt temperatures, per batch shape
-
-    def stage_matrix(self, i: int, V: Array, lam: Array | None, tau_abs: float = 0.0) -> tuple[Array, Array | None]:
-        """M_i (S, k, n) at agent i's value V (S,) (absolute units) and, for pooled, λ (S,); with d = ∂Φ/∂λ.
-
-        ``tau_abs`` > 0 (rectangular, environment on): the smoothed environment, each row's
-        min_{p ∈ U(P_ab, ρ_env)} γ p·V + τ KL(p ‖ m) (the same smoothing as nature's, so that the path also
-        crosses the rows' corners, a vertex of the simplex inside a large ball, without a kink)."""
-        key = (V.tobytes(), b"" if lam is None else lam.tobytes(), tau_abs)
-        cache = self._cache[i]
-        hit = cache.get(key)
-        if hit is not None:
-            return hit
-        out: tuple[Array, Array | None]
-        if self.pooled:
-            assert lam is not None
-            ph = pooled_phi(self.R[i], self.P[i], self.gamma, V, np.maximum(lam, 0.0), self.spec.family)
-            out = (ph.phi, ph.d)
-        elif self.spec.environment_on and self.rho_env > 0.0 and self.gamma > 0.0:
-            # each row's worst case (τ = 0: exact, as environment_worst_case, warm-started) or its smoothing
-            rows = self.P[i].reshape(-1, self.S)
-            cost = np.broadcast_to(self.gamma * V, rows.shape)
-            p, d, _ = self.smooth_min(cost, rows, self.rho_env, tau_abs, f"env{i}")
-            smin = np.sum(p * cost, axis=1) + tau_abs * d
-            out = (self.R[i] + smin.reshape(self.R[i].shape), None)
-        else:
-            env = environment_worst_case(self.R[i], self.P[i], self.gamma, V, self.spec)
-            out = (env.q_robust, None)
-        if len(cache) >= 16:
-            cache.clear()
-        cache[key] = out
-        return out
-
-    def base(self, nu: Array) -> Array:
-        """The KL ball's base m of the family's set around ν (ν for kl, uniform for entropy; are_ref.sets)."""
-        return self.spec.set_family.kl_ball(nu, 0.0)[0]
-
-    def radius(self, nu: Array, rho: float | None = None) -> tuple[Array, Array]:
-        """The KL ball (base m (B, n), radius r (B,)) of the family's set of radius ρ (default ρ_int) around ν."""
-        rho_v = self.rho_int if rho is None else rho
-        if rho_v is None:
-            raise ValueError("radius: the interaction source is off, so there is no interaction ball")
-        return self.spec.set_family.kl_ball(nu, rho_v)
-
-    def nature(self, c: Array, nu: Array, tau_abs: float, slot: str = "main") -> tuple[Array, Array, Array]:
-        """q_τ (B, n), KL(q_τ ‖ m) (B,) and t − τ ≥ 0 (B,) for costs c (B, n) and nominal ν; τ = 0: the exact
-        answer of :func:`are_ref.worst_case.worst_case` (then the third output is its multiplier λ(c))."""
-        if self.rho_int is None:
-            B = c.shape[0]
-            return nu, np.zeros(B), np.zeros(B)
-        return self.smooth_min(c, nu, self.rho_int, tau_abs, slot)
-
-    def exact_min(self, c: Array, nu: Array, rho: float, slot: str) -> tuple[Array, Array, Array]:
-        """argmin_{q ∈ U(ν, ρ)} c·q (``worst_case``'s problem), its KL and the multiplier λ, warm-started.
-
-        Slack rows (r ≥ −log m(argmin c): the ball holds the argmin face) get m restricted to the argmin set and
-        λ = 0, as in ``worst_case``; binding rows the tilt with KL = r by Newton's method in log λ from the previous
-        call's λ (the tightening's Jacobians re-evaluate nearly the same rows many times); rows without a warm
-        start, or where Newton does not meet |KL − r| ≤ 1e-13 r, are solved by ``worst_case``."""
-        B = c.shape[0]
-        m, r = self.radius(nu, rho)
-        supp = m > 0
-        cmin = np.min(np.where(supp, c, np.inf), axis=1, keepdims=True)
-        at = supp & (c == cmin)
-        mass = np.sum(np.where(at, m, 0.0), axis=1)
-        slack = r >= -np.log(np.maximum(mass, 1e-300))
-        q = np.where(at, m, 0.0) / np.maximum(mass, 1e-300)[:, None]
-        lam = np.zeros(B)
-        bind = ~slack
-        key = ("exact " + slot, B, c.shape[1])
-        if np.any(bind):
-            warm = self._t_warm.get(key)
-            t0 = warm[bind] if warm is not None else np.full(int(bind.sum()), np.nan)
-            with np.errstate(divide="ignore"):
-                logm = np.where(supp[bind], np.log(np.where(supp[bind], m[bind], 1.0)), -np.inf)
-            shift = np.where(supp[bind], c[bind] - cmin[bind], 0.0)
-            qb, _, tb, ok = _tilt_newton(shift, logm, r[bind], t0, 0.0)
-            if not np.all(ok):
-                rows = np.flatnonzero(bind)[~ok]
-                wc = worst_case(c[rows], nu[rows], rho, self.spec.family)
-                qb[~ok] = wc.p
-                tb[~ok] = wc.multiplier
-            q[bind] = qb
-            lam[bind] = tb
-        t_all = np.where(lam > 0, lam, np.nan)
-        self._t_warm[key] = t_all
-        return q, _kl(q, m), lam
-
-    def smooth_min(self, c: Array, nu: Array, rho: float, tau_abs: float, slot: str) -> tuple[Array, Array, Array]:
-        """argmin_{q ∈ U(ν, ρ)} c·q + τ KL(q ‖ m) for every row (the family's set; m its base), its KL and t − τ.
-
-        q_τ = the Gibbs tilt of m at t = max(τ, λ(c)); since KL(p_t ‖ m) decreases in t, λ(c) ≤ τ iff the tilt
-        at τ is in the ball, and only the other rows need the multiplier: Newton's method in log t from the
-        previous call's t (``slot`` names the batch), cold rows from ``worst_case``'s multiplier."""
-        B = c.shape[0]
-        if tau_abs <= 0.0:
-            return self.exact_min(c, nu, rho, slot)
-        m, r = self.radius(nu, rho)
-        with np.errstate(divide="ignore"):
-            logm = np.where(m > 0, np.log(np.where(m > 0, m, 1.0)), -np.inf)
-        if _SOFT_SWITCH:
-            # t = a C¹ blend of max(τ, λ(c)): τ for λ ≤ τ/2, λ for λ ≥ 3τ/2, τ + (λ − τ/2)²/(2τ) between (≥ λ,
-            # so the tilt stays in the ball): smooth through the switch λ(c) = τ; rows whose tilt at τ/2 is in
-            # the ball have λ(c) ≤ τ/2 and need no multiplier
-            shift = np.where(m > 0, c - np.min(np.where(m > 0, c, np.inf), axis=1, keepdims=True), 0.0)
-
-            def tilt(tt: Array) -> Array:
-                a = logm - shift / tt[:, None]
-                a -= np.max(a, axis=1, keepdims=True)
-                e = np.exp(a)
-                out: Array = e / e.sum(axis=1, keepdims=True)
-                return out
-
-            lam = np.zeros(B)
-            near = _kl(tilt(np.full(B, 0.5 * tau_abs)), m) > r
-            if np.any(near):
-                lam[near] = self.exact_min(c[near], nu[near], rho, "soft " + slot)[2]
-            with np.errstate(invalid="ignore"):
-                blend = tau_abs + (lam - 0.5 * tau_abs) ** 2 / (2.0 * tau_abs)
-            t = np.where(lam <= 0.5 * tau_abs, tau_abs, np.where(lam >= 1.5 * tau_abs, lam, blend))
-            q = tilt(t)
-            return q, _kl(q, m), np.maximum(lam - tau_abs, 0.0)
-        a = logm - (c - np.min(np.where(m > 0, c, np.inf), axis=1, keepdims=True)) / tau_abs
-        a -= np.max(a, axis=1, keepdims=True)
-        e = np.exp(a)
-        q = e / e.sum(axis=1, keepdims=True)
-        d = _kl(q, m)
-        excess = np.zeros(B)
-        bind = d > r
-        if np.any(bind):
-            key = (slot, B, c.shape[1])
-            warm = self._t_warm.get(key)
-            t0 = warm[bind] if warm is not None else np.full(int(bind.sum()), np.nan)
-            shift = np.where(m[bind] > 0, c[bind] - np.min(np.where(m[bind] > 0, c[bind], np.inf), axis=1,
-                                                              keepdims=True), 0.0)
-            qb, db, tb, ok = _tilt_newton(shift, logm[bind], r[bind], t0, tau_abs)
-            if not np.all(ok):  # cold rows (no warm start) and the rare failure: worst_case's multiplier
-                rows = np.flatnonzero(bind)[~ok]
-                wc = worst_case(c[rows], nu[rows], rho, self.spec.family)
-                lam = np.asarray(wc.multiplier, dtype=np.float64)
-                qb2, db2, tb2, ok2 = _tilt_newton(shift[~ok], logm[rows], r[rows], lam, tau_abs)
-                qb[~ok] = np.where(ok2[:, None], qb2, wc.p)
-                db[~ok] = np.where(ok2, db2, _kl(np.asarray(wc.p), m[rows]))
-                tb[~ok] = np.where(ok2, tb2, lam)
-            q[bind] = qb
-            d[bind] = db
-            excess[bind] = np.maximum(tb - tau_abs, 0.0)
-            t_all = np.full(B, np.nan)
-            t_all[bind] = tb
-            self._t_warm[key] = t_all
-        return q, d, excess
-
-    def nature_many(self, cs: list[Array], nus: list[Array], tau_abs: float,
-                    slot: str = "main") -> list[tuple[Array, Array, Array]]:
-        """:meth:`nature` for every agent's rows in one batch per row length (one ``worst_case`` call)."""
-        out: list[tuple[Array, Array, Array] | None] = [None] * len(cs)
-        by_n: dict[int, list[int]] = {}
-        for i, c in enumerate(cs):
-            by_n.setdefault(c.shape[1], []).append(i)
-        for members in by_n.values():
-            q, d, ex = self.nature(np.concatenate([cs[i] for i in members]),
-                                   np.concatenate([nus[i] for i in members]), tau_abs, slot)
-            off = 0
-            for i in members:
-                b = cs[i].shape[0]
-                out[i] = (q[off:off + b], d[off:off + b], ex[off:off + b])
-                off += b
-        return [o for o in out if o is not None]
-
-
-def _tilt_newton(shift: Array, logm: Array, r: Array, t0: Array, tau: float,
-                 iters: int = 6) -> tuple[Array, Array, Array, NDArray[np.bool_]]:
-    """The tilt p_t ∝ m e^{−c/t} with KL(p_t ‖ m) = r, t > τ, by Newton's method in log t from t0 (warm: the
-    previous call's t; NaN rows are left to the caller), dKL/d log t = −Var_p(c)/t². ``shift``: costs minus their
-    minimum on the base's support (B, n). Returns p, KL, t and which rows met |KL − r| ≤ 1e-13 r (the others need
-    a cold solve)."""
-    t = np.where(np.isfinite(t0) & (t0 > tau), t0, np.nan)
-    ok = np.zeros(t.shape, dtype=bool)
-    p = np.zeros_like(shift)
-    d = np.zeros_like(r)
-    active = np.isfinite(t)
-    for _ in range(iters):
-        if not np.any(active):
-            break
-        ta = t[active][:, None]
-        a = logm[active] - shift[active] / ta
-        amax = np.max(a, axis=1, keepdims=True)
-        e = np.exp(a - amax)
-        z = e.sum(axis=1, keepdims=True)
-        pa = e / z
-        mean = np.sum(pa * shift[active], axis=1)
-        da = -mean / ta[:, 0] - (amax[:, 0] + np.log(z[:, 0]))
-        var = np.sum(pa * (shift[active] - mean[:, None]) ** 2, axis=1)
-        f = da - r[active]
-        idx = np.flatnonzero(active)
-        p[idx], d[idx] = pa, np.maximum(da, 0.0)
-        conv = np.abs(f) <= 1e-13 * r[active]
-        ok[idx[conv]] = True
-        with np.errstate(over="ignore", divide="ignore"):
-            step = np.where(var > 0, f * ta[:, 0] ** 2 / np.where(var > 0, var, 1.0), np.inf)
-        un = np.log(ta[:, 0]) + np.clip(step, -2.0, 2.0)
-        if tau > 0.0:
-            un = np.where(un <= math.log(tau), 0.5 * (np.log(ta[:, 0]) + math.log(tau)), un)
-        upd = idx[~conv]
-        t[upd] = np.exp(un[~conv])
-        active = np.zeros_like(active)
-        active[upd] = np.isfinite(t[upd])
-    return p, d, t, ok
-
-
-def _kl(q: Array, m: Array) -> Array:
-    """KL(q ‖ m) row by row (0 log 0 = 0), ≥ 0."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.where(q > 0, q * (np.log(np.where(q > 0, q, 1.0)) - np.log(np.where(m > 0, m, 1.0))), 0.0)
-    return np.maximum(np.sum(t, axis=1), 0.0)
-
-
-def _lam_of(theta: Array, sc: float) -> Array:
-    """The pooled multiplier of the normal-map variable θ: λ = sc (e^θ − 1) for θ > 0, λ = 0 for θ ≤ 0 (θ clipped
-    at log 1e6: Newton iterates may overshoot)."""
-    return sc * np.expm1(np.clip(theta, 0.0, math.log(1e6)))
-
-
-def _lam_rows(m: _Model, theta: Array, spent: list[Array]) -> list[Array]:
-    """The pooled multiplier's equations (N × S), Robinson's normal map of the complementarity
-    λ ≥ 0 ⊥ b(λ) = log(ρ_env / spent(λ)) ≥ 0 (spent = xᵀ d(λ) q is nonincreasing in λ: the dual is concave):
-    b(λ(θ)) + min(θ, 0) = 0, so θ > 0 is a binding budget (b = 0) and θ = −b(0) ≤ 0 a slack one (λ = 0). It is
-    continuous, and nearly linear in θ for large λ (spent ≈ C λ⁻², λ ≈ sc e^θ)."""
-    return [np.log(m.rho_env / np.maximum(spent[i], 1e-300)) + np.minimum(theta[i], 0.0) for i in range(m.N)]
-
-
-# ----------------------------------------------------------------------------------------------------
-# Coloured finite-difference Jacobians and Newton's method
-
-
-@dataclass(frozen=True)
-class _Pattern:
-    """Sparsity of a system: every column is local to a state (x, q, λ at s) or is V_i(s'); every row belongs to
-    an (agent, state). A local column at s reaches the rows of state s; V_i(s') reaches agent i's rows."""
-
-    col_state: IntArray  # state of a local column, −1 for a V column
-    col_agent: IntArray  # agent of a V column, −1 for a local one
-    col_group: IntArray  # colour
-    row_state: IntArray
-    row_agent: IntArray
-    n_groups: int
-
-
-def _pattern(local_states: list[int], v_agents: list[int], v_states: list[int], row_state: list[int],
-             row_agent: list[int]) -> _Pattern:
-    ordinal: dict[int, int] = {}
-    groups = []
-    for s in local_states:
-        o = ordinal.get(s, 0)
-        ordinal[s] = o + 1
-        groups.append(o)
-    n_local = max(ordinal.values(), default=0)
-    groups += [n_local + s for s in v_states]
-    cs = np.array(local_states + [-1] * len(v_agents), dtype=np.intp)
-    ca = np.array([-1] * len(local_states) + v_agents, dtype=np.intp)
-    n_groups = n_local + (max(v_states) + 1 if v_states else 0)
-    return _Pattern(cs, ca, np.array(groups, dtype=np.intp), np.array(row_state, dtype=np.intp),
-                    np.array(row_agent, dtype=np.intp), n_groups)
-
-
-def _jacobian(F: Callable[[Array], Array], z: Array, Fz: Array, pat: _Pattern, h: Array) -> tuple[Array, int]:
-    """Forward-difference Jacobian of F at z (columns of ``pat`` plus any trailing dense columns), with steps h."""
-    n_pat = pat.col_group.size
-    J = np.zeros((Fz.size, z.size))
-    evals = 0
-    for gidx in range(pat.n_groups):
-        cols = np.flatnonzero(pat.col_group == gidx)
-        if cols.size == 0:
-            continue
-        dz = np.zeros(z.size)
-        dz[cols] = h[cols]
-        dF = F(z + dz) - Fz
-        evals += 1
-        for col in cols:
-            rows = ((pat.row_state == pat.col_state[col]) if pat.col_state[col] >= 0
-                    else (pat.row_agent == pat.col_agent[col]))
-            J[rows, col] = dF[rows] / h[col]
-    for c in range(n_pat, z.size):  # dense columns (log τ)
-        dz = np.zeros(z.size)
-        dz[c] = h[c]
-        J[:, c] = (F(z + dz) - Fz) / h[c]
-        evals += 1
-    return J, evals
-
-
-def _newton(F: Callable[[Array], Array], jac: Callable[[Array, Array], Array], z0: Array, max_iter: int,
-            ftol: float, deadline: float) -> tuple[Array, bool, int]:
-    """Newton's method with Broyden updates between Jacobians and backtracking on ‖F‖₂."""
-    z = z0.copy()
-    Fz = F(z)
-    J: Array | None = None
-    its = 0
-    fresh = False
-    for its in range(1, max_iter + 1):
-        if not np.all(np.isfinite(Fz)):
-            return z, False, its
-        if np.max(np.abs(Fz)) <= ftol:
-            return z, True, its
-        if time.process_time() > deadline:
-            return z, False, its
-        if J is None:
-            J = jac(z, Fz)
-            fresh = True
-            if not np.all(np.isfinite(J)):
-                return z, False, its
-        try:
-            step = np.linalg.solve(J, -Fz)
-            if not np.all(np.isfinite(step)):
-                raise np.linalg.LinAlgError("non-finite step")
-        except np.linalg.LinAlgError:
-            try:
-                step = np.linalg.lstsq(J, -Fz, rcond=None)[0]
-            except np.linalg.LinAlgError:
-                return z, False, its
-        norm0 = float(np.linalg.norm(Fz))
-        t = 1.0
-        accepted = False
-        zn, Fn = z, Fz
-        for _ in range(10):
-            zn = z + t * step
-            Fn = F(zn)
-            if np.all(np.isfinite(Fn)) and np.linalg.norm(Fn) < (1.0 - 1e-4 * t) * norm0:
-                accepted = True
-                break
-            t *= 0.5
-        if not accepted:
-            if not fresh:
-                J = None  # refresh the Jacobian once before giving up
-                continue
-            return z, False, its
-        s = zn - z
-        y = Fn - Fz
-        J = J + np.outer(y - J @ s, s) / float(s @ s)
-        fresh = False
-        z, Fz = zn, Fn
-    return z, bool(np.all(np.isfinite(Fz)) and np.max(np.abs(Fz)) <= ftol), its
-
-
-def _tangent(J: Array, prev: Array | None) -> Array:
-    """The unit null vector of the D × (D + 1) Jacobian, oriented along ``prev`` (or toward decreasing τ)."""
-    _, _, vt = np.linalg.svd(J)
-    t = vt[-1]
-    if prev is not None:
-        if float(t @ prev) < 0:
-            t = -t
-    elif t[-1] > 0:
-        t = -t
-    return t / np.linalg.norm(t)
-
-
-# ----------------------------------------------------------------------------------------------------
 # The smoothed system
 
 
 class _Smoothed:
     """The smoothed equilibrium system H(z, log τ) = 0 (module docstring); z = (y, V/sc[, λ/sc])."""
 
-    def __init__(self, model: _Model, log_prior: list[Array]) -> None:
+    def __init__(self, model: TracingModel, log_prior: list[Array]) -> None:
         self.m = model
         self.log_prior = log_prior
         N, S, counts = model.N, model.S, model.counts
@@ -549,7 +171,7 @@ class _Smoothed:
             row_state += list(range(S))
             row_agent += [i] * S
         # local columns: those before pos, the agent of each for rows only
-        self.pattern = _pattern(local_states, [i for i in range(N) for _ in range(S)],
+        self.pattern = pattern(local_states, [i for i in range(N) for _ in range(S)],
                                 [s for _ in range(N) for s in range(S)], row_state, row_agent)
 
     def policy(self, z: Array, tau: float) -> list[Array]:
@@ -572,7 +194,7 @@ class _Smoothed:
         for i in range(m.N):
             # pooled: the environment rows at temperature λ + τ (the smoothing min_p γp·V + (λ + τ) d(p), which
             # removes the corner λ = 0 where nature may move every row to the cheapest state)
-            lam = _lam_of(z[self.lam_idx[i]], m.sc) + tau * m.sc if m.pooled else None
+            lam = lam_of(z[self.lam_idx[i]], m.sc) + tau * m.sc if m.pooled else None
             M, d = m.stage_matrix(i, V[i], lam, tau * m.sc)
             Ms.append(M)
             ds.append(d if d is not None else np.zeros(0))
@@ -602,14 +224,14 @@ class _Smoothed:
         out = np.empty(self.D)
         if m.pooled:
             spent = [np.einsum("sa,sab,sb->s", pol[i], ds[i], qs[i]) for i in range(m.N)]
-            lam_rows = _lam_rows(m, z[self.lam_idx], spent)
+            lam_rows = pooled_multipliers(m, z[self.lam_idx], spent)
         for i in range(m.N):
             g = gs[i] / m.sc
             out[self.y_idx[i]] = z[self.y_idx[i]] - (g[:, 1:] - g[:, :1])
             val = np.sum(pol[i] * gs[i], axis=1) + tau * m.sc * Ds[i]
             if m.pooled:
                 out[self.lam_idx[i]] = lam_rows[i]
-                val = val - _lam_of(z[self.lam_idx[i]], m.sc) * m.rho_env
+                val = val - lam_of(z[self.lam_idx[i]], m.sc) * m.rho_env
             out[self.V_idx[i]] = z[self.V_idx[i]] - val / m.sc
         return out
 
@@ -628,7 +250,7 @@ class _Smoothed:
             out = np.empty((m.N, m.S))
             cs, ds = [], []
             for i in range(m.N):
-                M, d = m.stage_matrix(i, V[i], _lam_of(theta[i], m.sc) + tau * m.sc)
+                M, d = m.stage_matrix(i, V[i], lam_of(theta[i], m.sc) + tau * m.sc)
                 assert d is not None
                 cs.append(np.einsum("sab,sa->sb", M, pol[i]))
                 ds.append(d)
@@ -656,7 +278,7 @@ class _Smoothed:
         return h
 
     def jac(self, w: Array, Hw: Array) -> Array:
-        J, _ = _jacobian(self.H, w, Hw, self.pattern, self.steps(w))
+        J, _ = coloured_jacobian(self.H, w, Hw, self.pattern, self.steps(w))
         return J
 
 
@@ -667,7 +289,7 @@ class _Smoothed:
 class _Exact:
     """The exact saddle-point conditions on the supports σ_i(s) and nature's slack faces ς_i(s)."""
 
-    def __init__(self, model: _Model, supports: list[NDArray[np.bool_]], faces: list[NDArray[np.bool_] | None]):
+    def __init__(self, model: TracingModel, supports: list[NDArray[np.bool_]], faces: list[NDArray[np.bool_] | None]):
         self.m = model
         N, S = model.N, model.S
         self.sup = [[np.flatnonzero(supports[i][s]) for s in range(S)] for i in range(N)]
@@ -704,7 +326,7 @@ class _Exact:
             row_state += list(range(S))
             row_agent += [i] * S
         self.D = pos + N * S
-        self.pattern = _pattern(local_states, [i for i in range(N) for _ in range(S)],
+        self.pattern = pattern(local_states, [i for i in range(N) for _ in range(S)],
                                 [s for _ in range(N) for s in range(S)], row_state, row_agent)
 
     def pack(self, pol: list[Array], qs: list[Array], V: Array, lam: Array | None) -> Array:
@@ -742,7 +364,7 @@ class _Exact:
         V = z[self.V_idx] * m.sc
         Ms, ds, cs, nus = [], [], [], []
         for i in range(m.N):
-            lam = _lam_of(z[self.lam_idx[i]], m.sc) if m.pooled else None
+            lam = lam_of(z[self.lam_idx[i]], m.sc) if m.pooled else None
             M, d = m.stage_matrix(i, V[i], lam)
             nu = np.clip(m.views[i].joint_other(pol), 0.0, None)
             Ms.append(M)
@@ -782,7 +404,7 @@ class _Exact:
             for i in range(m.N):
                 nu = np.clip(m.views[i].joint_other(pol), 0.0, None)
                 nus.append(nu / nu.sum(axis=1, keepdims=True))
-            lam_rows = _lam_rows(m, z[self.lam_idx], spent)
+            lam_rows = pooled_multipliers(m, z[self.lam_idx], spent)
         for i in range(m.N):
             g = gs[i] / m.sc
             c = np.einsum("sab,sa->sb", Ms[i], pol[i]) / m.sc
@@ -795,13 +417,13 @@ class _Exact:
             val = np.sum(pol[i] * gs[i], axis=1)
             if m.pooled:
                 out[self.lam_idx[i]] = lam_rows[i]
-                val = val - _lam_of(z[self.lam_idx[i]], m.sc) * m.rho_env
+                val = val - lam_of(z[self.lam_idx[i]], m.sc) * m.rho_env
             out[self.V_idx[i]] = z[self.V_idx[i]] - val / m.sc
         return out
 
     def jac(self, z: Array, Fz: Array) -> Array:
         h = 1e-7 * np.maximum(1.0, np.abs(z))
-        J, _ = _jacobian(self.F, z, Fz, self.pattern, h)
+        J, _ = coloured_jacobian(self.F, z, Fz, self.pattern, h)
         return J
 
     def check(self, z: Array) -> tuple[list[Array], bool, list[NDArray[np.bool_]], list[NDArray[np.bool_] | None]]:
@@ -895,7 +517,7 @@ class _Search:
         return ok
 
 
-def _tighten(model: _Model, sm: _Smoothed, w: Array, search: _Search) -> bool:
+def _tighten(model: TracingModel, sm: _Smoothed, w: Array, search: _Search) -> bool:
     """Read supports and nature's faces off the path point w; solve the exact conditions, repairing supports and
     faces a few times where the solution is not a saddle point; certify the first that is."""
     tau = math.exp(float(w[-1]))
@@ -920,7 +542,7 @@ def _tighten(model: _Model, sm: _Smoothed, w: Array, search: _Search) -> bool:
                 break
             search.tried.add(key)
             ex = _Exact(model, supports, faces)
-            zt, ok, its = _newton(ex.F, ex.jac, ex.pack(pol, qs, V, lam), 15, 1e-13, search.deadline)
+            zt, ok, its = newton(ex.F, ex.jac, ex.pack(pol, qs, V, lam), 15, 1e-13, search.deadline)
             search.iterations += its
             if not ok:
                 break
@@ -936,7 +558,7 @@ def _tighten(model: _Model, sm: _Smoothed, w: Array, search: _Search) -> bool:
     return False
 
 
-def _follow(model: _Model, search: _Search, seed: int, max_iter: int) -> tuple[bool, list[Array], str]:
+def _follow(model: TracingModel, search: _Search, seed: int, max_iter: int) -> tuple[bool, list[Array], str]:
     """One path from τ = 10 with the prior of ``seed`` (0: uniform). Returns (certified, last policy, why)."""
     S, counts = model.S, model.counts
     if seed == 0:
@@ -955,7 +577,7 @@ def _follow(model: _Model, search: _Search, seed: int, max_iter: int) -> tuple[b
         if model.pooled:
             r[sm.lam_idx] = 0.0
         z = z - r  # H = z − (…) in the y and V rows: one Picard sweep per round
-    z, ok, its = _newton(lambda v: sm.H(np.append(v, mu)),
+    z, ok, its = newton(lambda v: sm.H(np.append(v, mu)),
                          lambda v, Hv: sm.jac(np.append(v, mu), Hv)[:, :-1], z, 40, 1e-12, search.deadline)
     search.iterations += its
     last = sm.policy(z, _TAU_START)
@@ -963,7 +585,7 @@ def _follow(model: _Model, search: _Search, seed: int, max_iter: int) -> tuple[b
         return False, last, f"Newton failed at the start of the path (tau = {_TAU_START:g})"
     w = np.append(z, mu)
     Hw = sm.H(w)
-    t_dir = _tangent(sm.jac(w, Hw), None)
+    t_dir = tangent(sm.jac(w, Hw), None)
     step, step_max, step_min = 0.5, 3.0, 1e-5
     path_its = 0
     next_direct = _TAU_DIRECT
@@ -981,7 +603,7 @@ def _follow(model: _Model, search: _Search, seed: int, max_iter: int) -> tuple[b
         def GJ(v: Array, Gv: Array, t_dir: Array = t_dir) -> Array:
             return np.vstack([sm.jac(v, Gv[:-1]), t_dir[None, :]])
 
-        wn, ok, its = _newton(G, GJ, wp, 8, _CORRECTOR_TOL, search.deadline)
+        wn, ok, its = newton(G, GJ, wp, 8, _CORRECTOR_TOL, search.deadline)
         search.iterations += its
         path_its += 1
         if not ok or abs(wn[-1] - w[-1]) > 3.0:
@@ -990,7 +612,7 @@ def _follow(model: _Model, search: _Search, seed: int, max_iter: int) -> tuple[b
                 return False, last, f"the path was lost (reached tau = {math.exp(w[-1]):.2g})"
             continue
         Hn = sm.H(wn)
-        t_new = _tangent(sm.jac(wn, Hn), wn - w)
+        t_new = tangent(sm.jac(wn, Hn), wn - w)
         w = wn
         t_dir = t_new
         step = min(step * (1.6 if its <= 4 else 1.0), step_max)
@@ -1050,7 +672,7 @@ def solve_tracing(
         raise ValueError(f"time_limit: must be positive, got {time_limit!r}")
     if isinstance(max_paths, bool) or not isinstance(max_paths, int) or max_paths < 1:
         raise ValueError(f"max_paths: must be an integer >= 1, got {max_paths!r}")
-    model = _Model(game, spec)
+    model = TracingModel(game, spec)
     search = _Search(game, spec, tol, time.process_time() + time_limit)
     why = ""
     last: list[Array] = [np.full((game.n_states, a), 1.0 / a) for a in game.action_counts]

@@ -14,7 +14,8 @@ from are_ref.spec import UncertaintySpec
 from are_ref.worst_case import in_set, worst_case
 from tabular.are import solve_are
 from tabular.exploitability import robust_exploitability
-from tabular.tracing import _Model, solve_tracing, tracing_applies
+from tabular.tracing import solve_tracing, tracing_applies
+from tabular.tracing_model import TracingModel
 
 
 def _tol(game: games.Game) -> float:
@@ -107,7 +108,7 @@ def test_smoothed_nature_is_a_gibbs_tilt_in_the_set_and_exact_where_the_constrai
     where its multiplier λ ≥ 3τ/2; within 1.5 τ r of its value; and worst_case's answer itself at τ = 0 (the
     warm-started exact path, also after a warm start from other rows)."""
     g = games.make("random", n_agents=2, n_states=1, n_actions=3, seed=1)
-    model = _Model(g, UncertaintySpec(family, rho_int=0.7, rho_env=None))  # type: ignore[arg-type]
+    model = TracingModel(g, UncertaintySpec(family, rho_int=0.7, rho_env=None))  # type: ignore[arg-type]
     rng = np.random.default_rng(0)
     c = rng.normal(size=(200, 3)) * rng.uniform(0.01, 3.0, size=(200, 1))
     nu = rng.dirichlet(np.ones(3), size=200)
