@@ -3,7 +3,11 @@
 ::
 
     are-ref crossval [--games G ...] [--family kl|entropy ...] [--learners L ...] [--quick] [--out DIR]
-                     [--json PATH] [--seed N] [--structure sequential|rectangular]
+                     [--json PATH] [--seed N] [--structure sequential|rectangular] [--suite e2e]
+
+``--suite e2e``: check 3 only on the held-out multi-state suite (:data:`deep.crossval.E2E_SUITE`: seeded
+general-sum ``random:SEED:S:A`` and zero-sum ``zerosum:SEED:S:A`` games, two_state, pursuit); its exploitabilities
+are reported, not bounded (the exit status reflects check 3's bound on :data:`deep.crossval.E2E_GAMES` only).
 
 Prints one row per (game, family, learner) — value error, exploitability, both as fractions of the reward range,
 and the tabular reference — and writes ``DIR/report.md`` with learning curves (``DIR/curves/*.png``: robust
@@ -36,7 +40,7 @@ QUICK_GAMES = ("matching_pennies",)
 def add_crossval_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``crossval`` on an ``argparse`` subparsers object; returns its parser."""
     from deep.adversary import torch_families
-    from deep.crossval import DEFAULT_GAMES, LEARNERS
+    from deep.crossval import DEFAULT_GAMES, LEARNERS, SUITES
 
     p = subparsers.add_parser("crossval", help="check the deep learners against the exact tabular ARE",
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -45,6 +49,9 @@ def add_crossval_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--family", nargs="+", default=None, choices=torch_families(),
                    help="set families (default: kl and entropy)")
     p.add_argument("--learners", nargs="+", default=None, choices=LEARNERS, help="learners (all seven)")
+    p.add_argument("--suite", choices=tuple(SUITES), default=None,
+                   help="a named game list, check 3 only (e2e: the held-out multi-state suite of issue 16, kl, "
+                        "ARE-AC and MADDPG unless --family/--learners say otherwise; --games adds to it)")
     p.add_argument("--quick", action="store_true", help="small budgets (about a minute on 2 cores)")
     p.add_argument("--out", default="runs/crossval", help="output folder (report, curves, policies)")
     p.add_argument("--json", default=None, help="write the records as JSON to this path")
@@ -153,20 +160,25 @@ def run_crossval_cmd(args: argparse.Namespace) -> int:
     import torch
 
     from are_ref.io import write_atomic
-    from deep.crossval import DEFAULT_GAMES, LEARNERS, SUITE_FAMILIES, records_json, run_crossval
+    from deep.crossval import DEFAULT_GAMES, E2E_FAMILY, LEARNERS, SUITE_FAMILIES, SUITES, records_json, run_crossval
 
     torch.set_num_threads(1)
     quick = bool(args.quick)
+    suite = getattr(args, "suite", None)
     games = tuple(args.games) if args.games else (QUICK_GAMES if quick else DEFAULT_GAMES)
     families = tuple(args.family) if args.family else (SUITE_FAMILIES[:1] if quick else SUITE_FAMILIES)
     learners = tuple(args.learners) if args.learners else (("are_ac", "maddpg") if quick else LEARNERS)
+    if suite is not None:
+        games = SUITES[suite] + (tuple(args.games) if args.games else ())
+        families = tuple(args.family) if args.family else (E2E_FAMILY,)
+        learners = tuple(args.learners) if args.learners else ("are_ac", "maddpg")
     out = check_output_dir(args.out, "--out")  # before the suite runs, not after
     if args.json:
         check_output_file(args.json, "--json")
     entries: list[Any] = []
     records = run_crossval(games=games, families=families, learners=learners, quick=quick, out_dir=out,
                            seed=args.seed, progress=False if args.no_progress else None, entries=entries,
-                           structure=args.structure)
+                           structure=args.structure, checks12=suite is None)
     print(format_table(entries))
     report = write_report(entries, out)
     print(f"report: {report}")

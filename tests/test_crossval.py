@@ -244,3 +244,64 @@ def test_suite_budgets_reach_the_checks(monkeypatch, tmp_path) -> None:
     # the hierarchy table: only pursuit's two structures differ (one-state games: the environment shifts a constant)
     assert hier == [("pursuit", cv.SUITE_BUDGETS["pursuit"][1])]
     assert "| pursuit | kl | 1.0000 | 0.0000 | 1.0000 |" in (tmp_path / "hierarchy.md").read_text()
+
+
+def test_e2e_suite_games() -> None:
+    """The held-out suite (issue 16): every game builds; the random ones have S in 2..6 and 2–3 actions; the
+    ``zerosum:`` ones are zero-sum (R_2 = −R_1) with the kernel and R_1 of the general-sum draw of the same seed,
+    the ``random:`` ones are not zero-sum; two_state and pursuit are in it."""
+    from deep.crossval import E2E_SUITE, E2E_SUITE_GENERAL, E2E_SUITE_ZERO_SUM
+
+    assert {"two_state", "pursuit"} <= set(E2E_SUITE)
+    assert set(E2E_SUITE_GENERAL) | set(E2E_SUITE_ZERO_SUM) <= set(E2E_SUITE)
+    sizes = set()
+    for name in E2E_SUITE_GENERAL + E2E_SUITE_ZERO_SUM:
+        game = make_game(name, gamma=E2E_GAMMA)
+        assert 2 <= game.n_states <= 6 and all(2 <= c <= 3 for c in game.action_counts), name
+        sizes.add(game.n_states)
+        r = np.asarray(game.rewards)
+        if name.startswith("zerosum:"):
+            np.testing.assert_array_equal(r[1], -r[0])
+            twin = make_game("random:" + name.split(":", 1)[1], gamma=E2E_GAMMA)
+            np.testing.assert_array_equal(r[0], np.asarray(twin.rewards)[0])
+            np.testing.assert_array_equal(np.asarray(game.transitions), np.asarray(twin.transitions))
+        else:
+            assert np.abs(r[1] + r[0]).max() > 0.1, name
+    assert sizes == {2, 3, 4, 5, 6}
+
+
+def test_cli_suite_e2e_runs_check_3_only(monkeypatch, tmp_path) -> None:
+    """``crossval --suite e2e``: check 3 (the training and its certificate) on every game of E2E_SUITE with the
+    kl family, ARE-AC and MADDPG, and no check 1–2 (the checks and the training are replaced by recorders)."""
+    import deep.crossval.suite as cv
+    from deep.crossval import E2E_SUITE
+
+    def no_check(*args, **kw):
+        raise AssertionError("checks 1-2 must not run under --suite")
+
+    trained: list[tuple[str, str, str]] = []
+
+    class Curve:
+        def __init__(self, game, learner, family) -> None:
+            trained.append((game.name, learner, family))
+            self.policy = [np.full((game.n_states, a), 1.0 / a) for a in game.action_counts]
+            self.final_exploitability = 0.0
+
+    monkeypatch.setattr(cv, "check_adversaries", no_check)
+    monkeypatch.setattr(cv, "check_critic", no_check)
+    monkeypatch.setattr(cv, "train_end_to_end",
+                        lambda game, *, learner, family, **kw: Curve(game, learner, family))
+    monkeypatch.setattr(cv, "_reference_value", lambda game, spec: 0.0)
+    monkeypatch.setattr("deep.crossval_cli.write_report", lambda entries, out: out / "report.md")
+    parser = argparse.ArgumentParser(prog="are-ref")
+    add_crossval_parser(parser.add_subparsers(dest="command"))
+    js = tmp_path / "e2e.json"
+    args = parser.parse_args(["crossval", "--suite", "e2e", "--out", str(tmp_path / "cv"), "--json", str(js),
+                              "--no-progress"])
+    assert args.func(args) == 0
+    records = json.loads(js.read_text())
+    assert [r["game"] for r in records] == [g for g in E2E_SUITE for _ in range(2)]
+    assert {(r["learner"], r["family"]) for r in records} == {("are_ac", "kl"), ("maddpg", "kl")}
+    assert all(r["value_error"] is None for r in records) and len(trained) == 2 * len(E2E_SUITE)
+    with pytest.raises(SystemExit):
+        parser.parse_args(["crossval", "--suite", "nope"])

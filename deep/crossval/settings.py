@@ -66,7 +66,18 @@ crosses the equilibrium (``docs/crossval.md``: without it ARE-AC cycles on match
 is the moving average of the iterates, ``policy_average`` 0.01 per update round (≈ 25 episodes); the last iterate
 is reported beside it."""
 
-
+E2E_SUITE_GENERAL = ("random:11:2:2", "random:12:3:3", "random:13:4:2", "random:14:5:3", "random:15:6:2")
+"""The held-out end-to-end suite's general-sum games (``random:SEED:S:A``, issue 16): S = 2…6, 2–3 actions, the
+seeds fixed here. No hyperparameter was tuned on them: :data:`E2E_OVERRIDES` was tuned on matching pennies and
+biased RPS, and the diagnosis of ``docs/crossval.md`` used random:2024:3:2 (a seed outside the suite)."""
+E2E_SUITE_ZERO_SUM = ("zerosum:21:2:3", "zerosum:22:3:2", "zerosum:23:4:3", "zerosum:24:5:2", "zerosum:25:6:3")
+"""The held-out suite's zero-sum games (``zerosum:SEED:S:A``: ``games.make("random", …, zero_sum=True)``,
+R_2 = −R_1); seeds fixed here, none used for tuning."""
+E2E_SUITE = E2E_SUITE_GENERAL + E2E_SUITE_ZERO_SUM + ("two_state", "pursuit")
+"""``are-ref crossval --suite e2e``: check 3 (kl, ARE-AC and MADDPG) on the multi-state games above, two_state and
+pursuit (width = height = 2)."""
+SUITES: dict[str, tuple[str, ...]] = {"e2e": E2E_SUITE}
+"""Named game lists of ``are-ref crossval --suite``."""
 
 
 STRUCTURES = ("sequential", "rectangular")
@@ -101,19 +112,21 @@ def gamble(gamma: float = 0.5, safe_reward: float = -0.3) -> Game:
 
 
 def make_game(name: str, gamma: float | None = None) -> Game:
-    """A suite game by name: a built-in (pursuit at width = height = 2), ``random:SEED[:S[:A]]``, or
-    :data:`HIERARCHY_GAME`; ``gamma`` overrides the game's default discount."""
+    """A suite game by name: a built-in (pursuit at width = height = 2), ``random:SEED[:S[:A]]`` (general-sum),
+    ``zerosum:SEED[:S[:A]]`` (the same draws with R_2 = −R_1), or :data:`HIERARCHY_GAME`;
+    ``gamma`` overrides the game's default discount."""
     disc: dict[str, Any] = {} if gamma is None else {"gamma": float(gamma)}
     if name == HIERARCHY_GAME:
         return gamble(**disc)
-    if name.startswith("random:"):
+    if name.startswith(("random:", "zerosum:")):
         parts = [int(p) for p in name.split(":")[1:]]
         seed = parts[0]
         n_states = parts[1] if len(parts) > 1 else 4
         n_actions = parts[2] if len(parts) > 2 else 2
         if not (1 <= n_states <= 6 and 1 <= n_actions <= 3):
             raise ValueError(f"{name}: the suite keeps random games small (S <= 6, <= 3 actions)")
-        return games.make("random", n_states=n_states, n_actions=n_actions, seed=seed, **disc)
+        zero_sum = name.startswith("zerosum:")
+        return games.make("random", n_states=n_states, n_actions=n_actions, seed=seed, zero_sum=zero_sum, **disc)
     return games.make(name, **_GAME_PARAMS.get(name, {}), **disc)
 
 

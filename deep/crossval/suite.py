@@ -116,6 +116,7 @@ def run_crossval(
     entries: list[SuiteEntry] | None = None,
     structure: str = "sequential",
     hierarchy: bool = True,
+    checks12: bool = True,
 ) -> list[CrossvalRecord]:
     """Run the suite: for every (game, family, learner), checks 1–2 (robust learners, ρ = :data:`RHO`, the game's
     own γ) and check 3 (γ = :data:`E2E_GAMMA`, ρ = :data:`E2E_RHO`, :data:`E2E_EPISODES` episodes), the learned
@@ -128,7 +129,8 @@ def run_crossval(
     ``sequential`` gives the nominal critic its own random table (from a second stream of ``seed``). ``hierarchy``:
     on every game of the run (and family) whose sequential and rectangular values of check 2's policy differ, also
     :func:`~deep.crossval.checks.hierarchy_values` at ρ = :data:`E2E_RHO` — written to
-    ``out_dir/hierarchy.md`` and ``out_dir/hierarchy.json``."""
+    ``out_dir/hierarchy.md`` and ``out_dir/hierarchy.json``. ``checks12=False``: check 3 only (no checks 1–2,
+    no hierarchy; ``are-ref crossval --suite e2e``)."""
     from are_ref.cli_args import progress_bar
 
     for lr in learners:
@@ -148,7 +150,7 @@ def run_crossval(
         game = make_game(gname)
         checks: list[CheckResult] = []
         adv_steps, critic_steps = (100, 40) if quick else SUITE_BUDGETS.get(gname.split(":")[0], (300, 120))
-        if lname in ROBUST_LEARNERS:
+        if checks12 and lname in ROBUST_LEARNERS:
             q, pol = _random_table(game, rng)
             q_nominal, _ = _random_table(game, rng_nominal)
             tables.setdefault((gname, family), pol)
@@ -174,7 +176,7 @@ def run_crossval(
         if entries is not None:
             entries.append(SuiteEntry(rec, tuple(checks), curve, refs[key]))
     bar.close()
-    if hierarchy:
+    if hierarchy and checks12:
         rows = []
         for (gname, family), pol in tables.items():
             game = make_game(gname)
