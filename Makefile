@@ -49,7 +49,7 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(BIN)/mypy
 
-test: check-lock lint typecheck
+test: check-lock lint typecheck oracles
 	$(BIN)/lint-imports
 	$(BIN)/python -m pytest -n auto
 
@@ -59,18 +59,20 @@ bench: $(STAMP)
 	$(BIN)/python -m benchmarks.bench_deep --quick
 
 clean:
-	rm -rf $(VENV) runs .pytest_cache .mypy_cache .ruff_cache .hypothesis
+	rm -rf $(VENV) $(ORACLES) runs .pytest_cache .mypy_cache .ruff_cache .hypothesis
 
 # External oracles for tests/test_external_oracles.py and benchmarks/bench_are.py: sgamesolver in its own
 # virtualenv (its sdist needs numpy at build time and Cython < 3, which a lock file cannot express; see
-# shared/notes/external-oracles.md). The tests skip, naming this target, when it is absent.
+# shared/notes/external-oracles.md), pinned by the constraints file oracles.lock. make test builds it (about 45 s),
+# so the suite compares with sgamesolver; run by hand, the tests skip, naming this target, when it is absent.
 ORACLES := .venv-oracles
 
 .PHONY: oracles
 oracles: $(ORACLES)/.installed
 
-$(ORACLES)/.installed:
+$(ORACLES)/.installed: oracles.lock
 	test -x $(ORACLES)/bin/python || $(PYTHON) -m venv $(ORACLES)
-	$(ORACLES)/bin/python -m pip install --quiet --disable-pip-version-check numpy "cython<3" wheel "setuptools<70"
-	$(ORACLES)/bin/python -m pip install --quiet --disable-pip-version-check --no-build-isolation sgamesolver
+	$(ORACLES)/bin/python -m pip install --quiet --disable-pip-version-check -c oracles.lock numpy cython wheel setuptools
+	$(ORACLES)/bin/python -m pip install --quiet --disable-pip-version-check -c oracles.lock --no-build-isolation \
+	  sgamesolver
 	touch $@
