@@ -52,13 +52,16 @@ E2E_EPISODE_LENGTH = 20
 QUICK_E2E_EPISODES = 100
 """``--quick`` (``make demo``): check 3 on 100 episodes (≈ 12 s of one core per learner)."""
 E2E_OVERRIDES: dict[str, Any] = {
-    "discrete_actor_gradient": "expected", "actor_lr": 4e-4, "actor_lr_decay": 250.0, "critic_lr": 3e-3,
+    "discrete_actor_gradient": "expected", "actor_lr": 2e-3, "actor_lr_decay": 250.0, "critic_lr": 3e-3,
     "adversary_lr": 3e-3, "tau": 0.05, "update_every": 5, "learning_starts": 64, "epsilon_decay": 300.0,
     "score_penalty": 0.1, "policy_average": 0.01,
 }
 """Check 3's config, for every learner (fields a learner does not have are skipped: ``adversary_lr`` for MADDPG and
 M3DDPG, ``score_penalty`` for all but ARE-AC and its ablations). The two-timescale choice: the actor at
-4e-4 / (1 + k/250) after k update rounds (``actor_lr_decay``, :class:`deep.config.LearnerConfig`: with a constant
+2e-3 / (1 + k/250) after k update rounds (4e-4 until issue 16: on the multi-state random:2024:3:2, whose ARE is
+pure, that step left the actors at 0.39 ΔR after 250 episodes and 0.19 after 1000 with the critic and both
+adversaries exact to 0.04 ΔR; at 2e-3 it is 0.013 ΔR, and matching pennies / biased RPS stay at 0.016 / 0.009,
+``docs/crossval.md``) (``actor_lr_decay``, :class:`deep.config.LearnerConfig`: with a constant
 step the last iterate chatters around the kinked robust equilibrium, up to 0.16 ΔR on matching pennies and growing
 over 500 episodes), the critic and nature at 3e-3, one update round every 5 steps; nature's scores kept at O(1) by
 ``score_penalty`` (:class:`deep.are_ac.AREACConfig`) so that a two-action adversary turns as soon as the actor
