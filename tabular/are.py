@@ -73,6 +73,7 @@ from are_ref.game import Game
 from are_ref.operators import BellmanResult, action_values, evaluation_operator
 from are_ref.spec import UncertaintySpec
 from tabular.best_response import best_response_arrays
+from tabular.continuation import tangent
 from tabular.evaluate import evaluate_arrays
 from tabular.exploitability import ExploitabilityResult, robust_exploitability
 from tabular.pure_search import pure_search
@@ -327,18 +328,6 @@ def _fd_jacobian(F: Callable[[Array], Array], w: Array, Fw: Array, h: float) -> 
     return J
 
 
-def _tangent(J: Array, prev: Array | None) -> Array:
-    """The unit null vector of the D × (D + 1) Jacobian, oriented along ``prev`` (or toward decreasing τ)."""
-    _, _, vt = np.linalg.svd(J)
-    t = vt[-1]
-    if prev is not None:
-        if float(t @ prev) < 0:
-            t = -t
-    elif t[-1] > 0:
-        t = -t
-    return t / np.linalg.norm(t)
-
-
 def _homotopy(game: Game, spec: UncertaintySpec, tol: float, max_iter: int, progress: bool,
               seed: int) -> AREResult:
     """The logit homotopy by pseudo-arclength continuation in (y, V, μ = log τ); see the module docstring."""
@@ -390,7 +379,7 @@ def _homotopy(game: Game, spec: UncertaintySpec, tol: float, max_iter: int, prog
     w = np.append(z, mu)
     Fw = H(w)
     J = _fd_jacobian(H, w, Fw, 1e-7)
-    t_dir = _tangent(J, None)
+    t_dir = tangent(J, None)
     step, step_max, step_min = 1.0, 4.0, 1e-6
     message = "Logit homotopy"
     tried: set[tuple] = set()
@@ -419,7 +408,7 @@ def _homotopy(game: Game, spec: UncertaintySpec, tol: float, max_iter: int, prog
         Fn = H(wn)
         Jn = _fd_jacobian(H, wn, Fn, 1e-7)
         total_its += 1
-        t_dir = _tangent(Jn, wn - w)
+        t_dir = tangent(Jn, wn - w)
         w = wn
         step = min(step * 1.5, step_max)
         tau = math.exp(w[-1])
