@@ -305,3 +305,19 @@ def test_cli_suite_e2e_runs_check_3_only(monkeypatch, tmp_path) -> None:
     assert all(r["value_error"] is None for r in records) and len(trained) == 2 * len(E2E_SUITE)
     with pytest.raises(SystemExit):
         parser.parse_args(["crossval", "--suite", "nope"])
+
+
+@pytest.mark.parametrize("name", ["random:11:2:2", "zerosum:21:2:3"])
+def test_end_to_end_bound_on_multi_state_suite_games(name: str) -> None:
+    """Property (check 3 beyond one state, issue 16): ARE-AC trained from scratch (seed 0, E2E_EPISODES × 20
+    steps, kl, γ = ρ = 0.5, rectangular: the structure whose certificate is exact) on a general-sum and a zero-sum
+    game of the held-out suite reaches a robust exploitability of at most 5 % of ΔR (measured 0.023 and 0.015;
+    with the actor step before issue 16, 4e-4 / (1 + k/250), the diagnosis game random:2024:3:2 stood at 0.39)."""
+    from deep.crossval import E2E_SUITE
+
+    assert name in E2E_SUITE
+    game = make_game(name, gamma=E2E_GAMMA)
+    assert game.n_states >= 2
+    curve = train_end_to_end(game, learner="are_ac", seed=0, structure="rectangular")
+    assert curve.episodes[-1] == E2E_EPISODES
+    assert curve.final_exploitability <= EXPLOITABILITY_TOL * reward_range(game), curve.exploitability
