@@ -14,6 +14,7 @@ import nashpy
 import numpy as np
 import pygambit as gbt
 import pytest
+from gambit_check import assert_gambit_equilibrium
 
 from are_ref import games
 from are_ref.spec import UncertaintySpec
@@ -65,17 +66,7 @@ def test_one_state_three_player_equilibrium_agrees_with_pygambit(seed: int) -> N
     pay = g.rewards[:, 0]
     res = solve_are(g, NOMINAL, tol=1e-6 * _scale(g))
     assert res.converged
-    gg = gbt.Game.from_arrays(pay[0], pay[1], pay[2])
-    prof = gg.mixed_strategy_profile(rational=False)
-    for i, player in enumerate(gg.players):
-        for j, strat in enumerate(player.strategies):
-            prof[strat] = float(res.policy[i][0, j])
-    assert prof.max_regret() <= 1e-9
-    equilibria = gbt.nash.enumpoly_solve(gg).equilibria
-    dist = [max(abs(float(eq[strat]) - float(res.policy[i][0, j]))
-                for i, player in enumerate(gg.players) for j, strat in enumerate(player.strategies))
-            for eq in equilibria]
-    assert min(dist) <= 1e-6
+    gg = assert_gambit_equilibrium(pay, res.policy)
     # and gambit's logit equilibrium is an ARE of the one-state game under our certificate
     logit = gbt.nash.logit_solve(gg).equilibria[0]
     theirs = [np.array([[float(logit[s]) for s in player.strategies]]) for player in gg.players]

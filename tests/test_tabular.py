@@ -13,8 +13,8 @@ import itertools
 import cvxpy as cp
 import nashpy
 import numpy as np
-import pygambit as gbt
 import pytest
+from gambit_check import assert_gambit_equilibrium
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from strategies import games, policies
@@ -236,17 +236,7 @@ def test_three_player_game_equilibrium_agrees_with_pygambit() -> None:
     pay = rng.normal(size=(3, 2, 2, 2))
     res = solve_are(builtin.matrix_game(pay, gamma=0.0), UncertaintySpec.nominal())
     assert res.converged
-    gg = gbt.Game.from_arrays(pay[0], pay[1], pay[2])
-    prof = gg.mixed_strategy_profile(rational=False)
-    for i, player in enumerate(gg.players):
-        for j, strat in enumerate(player.strategies):
-            prof[strat] = float(res.policy[i][0, j])
-    assert prof.max_regret() <= 1e-9
-    equilibria = gbt.nash.enumpoly_solve(gg).equilibria
-    dist = [max(abs(float(eq[strat]) - float(res.policy[i][0, j]))
-                for i, player in enumerate(gg.players) for j, strat in enumerate(player.strategies))
-            for eq in equilibria]
-    assert min(dist) <= 1e-6
+    assert_gambit_equilibrium(pay, res.policy)
 
 
 @pytest.mark.parametrize("spec", [UncertaintySpec.nominal(), UncertaintySpec("kl", 0.5, 0.5),
