@@ -76,3 +76,29 @@ $(ORACLES)/.installed: oracles.lock
 	$(ORACLES)/bin/python -m pip install --quiet --disable-pip-version-check -c oracles.lock --no-build-isolation \
 	  sgamesolver
 	touch $@
+
+# The peer of benchmarks/bench_peer.py: BenchMARL's MADDPG, in its own virtualenv (.venv-peer) because installing
+# it into .venv would change the set that make test checks against requirements.lock. peer.lock pins it with hashes
+# (make peer-lock re-resolves it: the packages .venv also has held at requirements.lock's versions, torch at
+# TORCH_PIN and left out, installed first so that torchvision cannot pull a CUDA build); the project itself goes in
+# with --no-deps (editable). Not part of make test: tests/test_peer.py skips, naming this target, when it is absent.
+PEER := .venv-peer
+PEER_LOCK := peer.lock
+
+.PHONY: peer peer-lock
+peer: $(PEER)/.installed
+
+$(PEER)/.installed: $(PEER_LOCK)
+	test -x $(PEER)/bin/python || $(PYTHON) -m venv $(PEER)
+	$(PEER)/bin/python -m pip install --quiet --disable-pip-version-check $(TORCH_PIN)
+	$(PEER)/bin/python -m pip install --quiet --disable-pip-version-check --no-deps --require-hashes -r $(PEER_LOCK)
+	$(PEER)/bin/python -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
+	$(PEER)/bin/python -m pip check --disable-pip-version-check
+	touch $@
+
+peer-lock: $(STAMP)
+	echo '$(TORCH_PIN)+cpu' > $(VENV)/torch-constraint.txt
+	sed -n 's/^\([A-Za-z0-9_.-]*==[^ ]*\).*/\1/p' $(LOCK) > $(VENV)/main-constraint.txt
+	$(BIN)/uv pip compile pyproject.toml --extra peer --generate-hashes --no-emit-package torch \
+	  --find-links /opt/wheels -c $(VENV)/torch-constraint.txt -c $(VENV)/main-constraint.txt --python-version 3.11 \
+	  --python-platform x86_64-manylinux_2_28 --custom-compile-command 'make peer-lock' -o $(PEER_LOCK)
