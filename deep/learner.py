@@ -63,7 +63,7 @@ from deep.entropy_estimates import joint_entropy_mc, sample_log_probs
 from deep.envs.base import NOMINAL_NEXT_OBS, NOMINAL_NEXT_STATE, EnvSpec, StepResult
 from deep.nature import NaturePerturbations
 from deep.nets import LoopMLP, StackedMLP, clip_grad_norm_per_member, make_multi_mlp
-from deep.records import Decision, NominalPlay, TensorBatch
+from deep.records import Decision, NominalPlay, RolloutPerturbation, TensorBatch
 
 __all__ = ["MultiAgentLearner"]
 
@@ -423,6 +423,140 @@ class MultiAgentLearner(NaturePerturbations):
                             env.push_mean, k if env.push is not None else -1)
         return Decision(env_actions, encoded, behaviour, delta_vec)
 
+    @torch.inference_mode()
+    def act_batch(
+        self,
+        obs: np.ndarray,
+        states: np.ndarray,
+        *,
+        natures: Sequence[int] | np.ndarray | None = None,
+        explore: bool = True,
+        transition_rows: Sequence[Callable[[list[Any]], np.ndarray] | None] | None = None,
+        rng: np.random.Generator | None = None,
+    ) -> list[Decision]:
+        """:meth:`act` for K environment copies at once (vectorised rollouts, :mod:`deep.envs.vector`): every
+        network — the actors, nature's interaction and environment heads — is evaluated once on the K
+        observations, and the K decisions come back in copy order.
+
+        obs (K, N, obs_max) float32, zero-padded per agent; states (K, S). ``natures`` (K,): the active nature of
+        each copy (Alg. 1: episode e mod N; default: that of :meth:`begin_episode`'s episode for every copy).
+        ``transition_rows``: per copy its environment's ``transition_row`` (finite games). ``rng``: as in
+        :meth:`act`; the draws are those :meth:`act` makes, copy after copy for the discrete actions and in one
+        (K, ·) array each for the continuous exploration and the physical pushes, so that K = 1 draws exactly what
+        :meth:`act` draws and gives the same decision, bit for bit (tested).
+        """
+        rng = self.np_rng if rng is None else rng
+        obs_arr = np.asarray(obs, dtype=np.float32)
+        if obs_arr.ndim != 3 or obs_arr.shape[1:] != (self.n, self.obs_max) or obs_arr.shape[0] < 1:
+            raise ValueError(f"act_batch: obs must be (K, {self.n}, {self.obs_max}) with K >= 1, got {obs_arr.shape}")
+        kk = obs_arr.shape[0]
+        states_arr = np.asarray(states, dtype=np.float32).reshape(kk, -1) if np.size(states) == kk * self.S else None
+        if states_arr is None:
+            raise ValueError(f"act_batch: states must be ({kk}, {self.S}), got {np.shape(states)}")
+        ks = (np.full(kk, self.episode % self.n, dtype=np.int64) if natures is None
+              else np.asarray(natures, dtype=np.int64).reshape(-1) % self.n)
+        if ks.shape[0] != kk:
+            raise ValueError(f"act_batch: need one active nature per copy ({kk}), got {ks.shape[0]}")
+        rows: Sequence[Callable[[list[Any]], np.ndarray] | None] = (
+            [None] * kk if transition_rows is None else transition_rows)
+        if len(rows) != kk:
+            raise ValueError(f"act_batch: need one transition_row per copy ({kk}), got {len(rows)}")
+        obs_t = torch.as_tensor(np.ascontiguousarray(obs_arr.transpose(1, 0, 2)), device=self.device)  # (N, K, ·)
+        state_t = self._tensor(states_arr)  # (K, S)
+        natures_on = self.rollout_natures_on(explore)
+        play = self.nominal_play(self.actor, obs_t)
+        delta_vecs = np.zeros((kk, self.delta_dim), dtype=np.float32)
+        delta_t = torch.zeros(self.n, kk, self.delta_dim, device=self.device)
+        interaction = natures_on and self.interaction_on
+        if interaction:
+            out, delta_t = self.interaction_perturbation(state_t.unsqueeze(0).expand(self.n, kk, self.S), play, obs_t)
+        copies = np.arange(kk)
+        env_actions: list[list[Any]] = []
+        if self.discrete:
+            probs_all = play.actions.double().cpu().numpy()  # (N, K, A)
+            eps = self.exploration() if explore else 0.0
+            encoded = np.zeros((kk, self.n, self.act_max), dtype=np.float32)
+            behaviour = np.zeros((kk, self.n, self.act_max))
+            if interaction:
+                q_all = out.exp().double().cpu().numpy()  # (N, K, O_max)
+                oth_act = self._oth_act.cpu().numpy()
+                delta_vecs = delta_t[ks, copies].cpu().numpy().astype(np.float32)
+            for c in range(kk):
+                probs = probs_all[:, c]
+                marg = probs.copy()
+                actions = np.zeros(self.n, dtype=np.int64)
+                for i in range(self.n):
+                    actions[i] = rng.choice(self.act_dims[i], p=probs[i, : self.act_dims[i]] / probs[i].sum())
+                if interaction:
+                    k = int(ks[c])
+                    q = q_all[k, c][: self.other_counts[k]]
+                    b = int(rng.choice(q.shape[0], p=q / q.sum()))
+                    combo = oth_act[k, b]
+                    for jpos, j in enumerate(self.others[k]):
+                        actions[j] = combo[jpos]
+                        marg[j] = 0.0
+                        np.add.at(marg[j], oth_act[k, : q.shape[0], jpos], q)
+                for i in range(self.n):
+                    d = self.act_dims[i]
+                    if eps > 0 and rng.random() < eps:
+                        actions[i] = int(rng.integers(d))
+                    behaviour[c, i, :d] = (1.0 - eps) * marg[i, :d] + eps / d
+                encoded[c, np.arange(self.n), actions] = 1.0
+                env_actions.append([int(a) for a in actions])
+        else:
+            a = play.actions.cpu().numpy().astype(np.float64).transpose(1, 0, 2)  # (K, N, act_max)
+            if explore:
+                a = a + rng.normal(0.0, self.exploration() * self.half_range, size=a.shape)
+            if interaction:
+                shifts = delta_t[ks, copies].cpu().numpy()
+                for c in range(kk):
+                    k = int(ks[c])
+                    idx = self._flat_of_others[k]
+                    a[c, self._flat_agent[idx], self._flat_dim[idx]] += shifts[c, : len(idx)].astype(np.float64)
+                delta_vecs = shifts.astype(np.float32)
+            a = np.clip(a, self.low, self.high) * self._act_valid.cpu().numpy()
+            encoded = a.astype(np.float32)
+            behaviour = np.ones((kk, self.n, self.act_max))
+            env_actions = [[encoded[c, i, : self.act_dims[i]].copy() for i in range(self.n)] for c in range(kk)]
+        if not (natures_on and self.environment_on):
+            return [Decision(env_actions[c], encoded[c], behaviour[c], delta_vecs[c]) for c in range(kk)]
+        flat = self.to_flat(torch.as_tensor(encoded, device=self.device))  # (K, F)
+        envs = self._rollout_environments(ks, state_t, flat, delta_t, env_actions, rows, rng)
+        return [Decision(env_actions[c], encoded[c], behaviour[c], delta_vecs[c], e.row, e.physical_delta, e.push,
+                         e.push_mean, int(ks[c]) if e.push is not None else -1) for c, e in enumerate(envs)]
+
+    def _rollout_environments(
+        self,
+        ks: np.ndarray,
+        state_t: torch.Tensor,
+        flat: torch.Tensor,
+        delta_t: torch.Tensor,
+        env_actions: list[list[Any]],
+        transition_rows: Sequence[Callable[[list[Any]], np.ndarray] | None],
+        rng: np.random.Generator,
+    ) -> list[RolloutPerturbation]:
+        """The active natures' environment perturbations of K copies (:meth:`_rollout_environment` per copy c,
+        nature ``ks[c]``, state_t (K, S), flat (K, F), delta_t (N, K, delta_dim)).
+
+        K = 1 and finite games call :meth:`_rollout_environment` itself (per copy: a finite game's kernel row, and
+        ARE-AC's exact solver, are per transition). Elsewhere the same computation batched: nature's environment
+        head once on the K transitions, then the Gaussian push samples u_c ∼ N(μ_ξ, σ_u² I) drawn as one (K,
+        noise_dim) array — the stream K sequential calls would draw — and their ball maps (tested against the
+        per-copy calls)."""
+        kk = len(ks)
+        if kk == 1 or self.finite:
+            return [self._rollout_environment(int(ks[c]), state_t[c : c + 1], flat[c : c + 1], delta_t[:, c : c + 1],
+                                              env_actions[c], transition_rows[c], rng) for c in range(kk)]
+        if self.spec.noise_dim == 0:
+            return [RolloutPerturbation() for _ in range(kk)]
+        raw = self.environment_raw(state_t, flat, self.condition(delta_t))  # (N, K, env_dim)
+        mean = self.push_mean_of(raw)[torch.as_tensor(ks, device=raw.device), torch.arange(kk, device=raw.device)]
+        means = mean.double().cpu().numpy()  # (K, noise_dim)
+        u = means + self.push_std() * rng.standard_normal(means.shape)
+        delta = self.push_of(torch.as_tensor(u, dtype=torch.float32, device=self.device)).cpu().numpy()
+        return [RolloutPerturbation(physical_delta=delta[c].astype(np.float64), push=u[c], push_mean=means[c])
+                for c in range(kk)]
+
     # ------------------------------------------------------------------------------------------------------------
     # storing and updating
 
@@ -431,6 +565,46 @@ class MultiAgentLearner(NaturePerturbations):
         """Append the transition to the buffer (Alg. 1 line 12) and count the step."""
         self.buffer.add(**self.encode_transition(obs, state, decision, result, next_state))
         self.steps += 1
+
+    def store_batch(self, obs: np.ndarray, states: np.ndarray, decisions: Sequence[Decision],
+                    results: Sequence[StepResult], next_states: np.ndarray) -> None:
+        """:meth:`store` for K environment copies (vectorised rollouts), in copy order: obs (K, N, obs_max)
+        zero-padded as :meth:`act_batch` takes them, states (K, S), one decision and step result per copy,
+        next_states (K, S). Counts K steps."""
+        kk = len(decisions)
+        if not (len(obs) == len(states) == len(results) == len(next_states) == kk):
+            raise ValueError(f"store_batch: obs, states, decisions, results and next_states need one entry per copy "
+                             f"({kk}), got {len(obs)}, {len(states)}, {len(results)}, {len(next_states)}")
+        for c in range(kk):
+            per_agent = [np.asarray(obs[c][i])[: self.obs_dims[i]] for i in range(self.n)]
+            self.store(per_agent, states[c], decisions[c], results[c], next_states[c])
+
+    def updates_due(self, steps_before: int, size_before: int) -> int:
+        """How many update rounds are due after :meth:`store_batch` took the learner from ``steps_before`` steps
+        and ``size_before`` stored transitions to :attr:`steps`: one for every step count t in (steps_before,
+        steps] that is a multiple of ``update_every`` and at which the buffer, filled one transition at a time,
+        held enough for an update (:meth:`ready`). The schedule is thus counted in environment steps, every copy's
+        steps included: with K copies a round comes every update_every / K loop iterations (K ≤ update_every), or
+        about K / update_every rounds per iteration (K > update_every), and Table 2's updates per step are those of
+        the single environment; for one step it is :meth:`maybe_update`'s rule."""
+        every = self.config.update_every
+        need = max(self.config.learning_starts, self.config.batch_size)
+        due = 0
+        for t in range((steps_before // every + 1) * every, self.steps + 1, every):
+            if min(size_before + (t - steps_before), self.buffer.capacity) >= need:
+                due += 1
+        return due
+
+    def run_updates(self, rounds: int) -> list[dict[str, float]]:
+        """Run ``rounds`` update rounds (each ``updates_per_round`` updates, as :meth:`maybe_update`); the metrics
+        of each round's last update."""
+        out: list[dict[str, float]] = []
+        for _ in range(rounds):
+            metrics: dict[str, float] = {}
+            for _ in range(self.config.updates_per_round):
+                metrics = self.update()
+            out.append(metrics)
+        return out
 
     def encode_transition(self, obs: Sequence[np.ndarray], state: np.ndarray, decision: Decision,
                           result: StepResult, next_state: np.ndarray) -> dict[str, np.ndarray]:

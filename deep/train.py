@@ -79,6 +79,7 @@ from deep.envs.base import MultiAgentEnv, StepResult
 from deep.envs.noise import NOISE_LEVELS
 from deep.envs.registry import ENV_NAMES, TABULAR_PREFIX, make_env
 from deep.envs.roles import evaluation_columns
+from deep.envs.vector import VectorEnv, episode_seed, make_vector_env
 from deep.learner import MultiAgentLearner
 
 __all__ = ["TrainConfig", "TrainResult", "evaluate", "load_learner", "make_learner_for", "run_episode", "train"]
@@ -89,6 +90,8 @@ DAMAGED_CHECKPOINT = "checkpoint.damaged.pt"
 #: What a resume may change; everything else must match the run's configuration. ``out`` is the folder's location,
 #: not part of the configuration: a moved or copied run folder resumes.
 RESUMABLE_CHANGES = frozenset({"episodes", "resume", "progress", "tensorboard", "device", "threads", "out"})
+#: The value a field had in runs written before it existed (a resume compares a missing field with it).
+_FIELD_DEFAULTS: dict[str, Any] = {"num_envs": 1}
 
 
 @dataclass
@@ -141,6 +144,11 @@ class TrainConfig:
     """Write TensorBoard events under ``out/tb``."""
     threads: int | None = None
     """torch.set_num_threads, 1 or more (None: leave torch's default)."""
+    num_envs: int = 1
+    """K, the environment copies stepped together (vectorised rollouts, :mod:`deep.envs.vector`): every network is
+    evaluated once per step on the K observations; the update schedule counts every copy's steps (one round per
+    ``update_every`` environment steps, :meth:`~deep.learner.MultiAgentLearner.updates_due`), so Table 2's
+    updates per step do not change. 1 (the default) is the single environment, exactly as before."""
 
     def __post_init__(self) -> None:
         if self.algo not in ALGORITHMS:
@@ -165,6 +173,8 @@ class TrainConfig:
             raise ValueError(f"eval_every must be an integer >= 0, got {self.eval_every!r}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or not 0 <= self.seed <= SEED_MAX:
             raise ValueError(f"seed must be an integer in 0..{SEED_MAX}, got {self.seed!r}")
+        if isinstance(self.num_envs, bool) or not isinstance(self.num_envs, int) or self.num_envs < 1:
+            raise ValueError(f"num_envs must be a positive integer (the environment copies K), got {self.num_envs!r}")
         if self.threads is not None and (isinstance(self.threads, bool) or not isinstance(self.threads, int)
                                          or self.threads < 1):
             raise ValueError(f"threads must be a positive integer (or None: torch's default), got {self.threads!r}")
@@ -248,7 +258,8 @@ def make_learner_for(cfg: TrainConfig, env: MultiAgentEnv) -> MultiAgentLearner:
 
 
 def _episode_seed(seed: int, episode: int) -> int:
-    return (seed * 1_000_003 + episode) % (2**31 - 1)
+    """Training episode e's reset seed (:func:`deep.envs.vector.episode_seed`, the rule of every run)."""
+    return episode_seed(seed, episode)
 
 
 def _eval_seed(seed: int, k: int) -> int:
@@ -423,20 +434,25 @@ def train(cfg: TrainConfig) -> TrainResult:
     seed_everything(cfg.seed)
     out.mkdir(parents=True, exist_ok=True)
     with mujoco_log_in(out):
-        env = make_env_for(cfg, noise=cfg.noise if cfg.train_noise else None, seed=cfg.seed)
+        # every copy is built as the single environment always was (its construction seed only serves a reset
+        # without a seed, which the loop never makes); each episode's reset seed re-seeds the simulator and the
+        # injected noise, and the episodes' seeds differ (deep.envs.vector's rule)
+        vec = make_vector_env(lambda _c: make_env_for(cfg, noise=cfg.noise if cfg.train_noise else None,
+                                                      seed=cfg.seed), cfg.num_envs, seed=cfg.seed)
         try:
             eval_env = make_env_for(cfg, noise=cfg.noise, seed=cfg.seed + 1)
         except BaseException:
-            env.close()
+            vec.close()
             raise
         try:
-            return _train(cfg, out, ckpt_path, env, eval_env)
+            return _train(cfg, out, ckpt_path, vec, eval_env)
         finally:
-            env.close()
+            vec.close()
             eval_env.close()
 
 
-def _train(cfg: TrainConfig, out: Path, ckpt_path: Path, env: MultiAgentEnv, eval_env: MultiAgentEnv) -> TrainResult:
+def _train(cfg: TrainConfig, out: Path, ckpt_path: Path, vec: VectorEnv, eval_env: MultiAgentEnv) -> TrainResult:
+    env = vec.envs[0]
     learner = make_learner_for(cfg, env)
     rows: list[dict[str, float]] = []
     start = 0
@@ -445,7 +461,8 @@ def _train(cfg: TrainConfig, out: Path, ckpt_path: Path, env: MultiAgentEnv, eva
         ckpt, _ = read_checkpoint(ckpt_path, map_location=learner.device, set_aside=True)
         saved = ckpt["train_config"]
         mine = dataclasses.asdict(cfg)
-        changed = sorted(k for k in mine if k not in RESUMABLE_CHANGES and _plain(mine[k]) != _plain(saved.get(k)))
+        changed = sorted(k for k in mine if k not in RESUMABLE_CHANGES
+                         and _plain(mine[k]) != _plain(saved.get(k, _FIELD_DEFAULTS.get(k))))
         if changed:
             raise ValueError(f"resume: the run in {out} was configured differently in {changed}")
         if cfg.episodes < ckpt["episode"]:
@@ -456,7 +473,8 @@ def _train(cfg: TrainConfig, out: Path, ckpt_path: Path, env: MultiAgentEnv, eva
         start = int(ckpt["episode"])
         info = _read_info(out / "config.json")
         before = info.get("train", saved)
-        changes = {k: v for k, v in mine.items() if _plain(v) != _plain(before.get(k)) and k != "resume"}
+        changes = {k: v for k, v in mine.items()
+                   if _plain(v) != _plain(before.get(k, _FIELD_DEFAULTS.get(k))) and k != "resume"}
         info["train"] = mine  # the run as it now stands; "resumes" keeps what each resume changed
         info.setdefault("resumes", []).append({"episode": start, "changes": changes, "versions": versions()})
     else:
@@ -497,34 +515,70 @@ def _train(cfg: TrainConfig, out: Path, ckpt_path: Path, env: MultiAgentEnv, eva
         return (f"the last checkpoint is {ckpt_path} (episode {saved_episode}); continue with "
                 f"are-ref train --resume --out {out}")
 
-    bar = progress_bar(range(start, cfg.episodes), enabled=cfg.progress, initial=start, total=cfg.episodes,
+    bar = progress_bar(None, enabled=cfg.progress, initial=start, total=cfg.episodes,
                        desc=f"{cfg.algo}/{cfg.env}", unit="ep", dynamic_ncols=True)
     status, message = "finished", None
     done_episodes = start
     t_start, steps_start = time.perf_counter(), learner.steps
+    n_agents, k_envs = env.spec.n_agents, vec.num_envs
     try:
-        for ep in bar:
-            learner.begin_episode(ep)
-            ret, length, rounds = run_episode(env, learner, seed=_episode_seed(cfg.seed, ep), explore=True)
-            row: dict[str, float] = {"episode": ep + 1, "global_step": learner.steps,
-                                     "charts/episodic_return": float(ret.mean()), "charts/episode_length": length}
-            row |= {f"charts/episodic_return_{i}": float(v) for i, v in enumerate(ret)}
-            row |= _averaged(rounds)
-            if cfg.eval_every and (ep + 1) % cfg.eval_every == 0:
-                row |= evaluate(learner, eval_env, cfg.eval_episodes, cfg.seed)
-            rows.append(row)
-            sps = (learner.steps - steps_start) / max(time.perf_counter() - t_start, 1e-9)
-            if writer is not None:
-                for k, v in row.items():
-                    if k not in ("episode", "global_step") and math.isfinite(v):
-                        writer.add_scalar(k, v, learner.steps)
-                writer.add_scalar("charts/steps_per_second", sps, learner.steps)
-            critic = row.get("losses/critic_0")
-            bar.set_postfix(ret=f"{row['charts/episodic_return']:.3g}",
-                            critic="-" if critic is None else f"{critic:.3g}", sps=f"{sps:.0f}")
-            done_episodes = ep + 1
-            if done_episodes % cfg.checkpoint_every == 0 or done_episodes == cfg.episodes:
-                checkpoint(done_episodes)
+        while done_episodes < cfg.episodes:
+            # a segment of episodes ends at the next checkpoint, so that no checkpoint falls inside an episode
+            stop = min(cfg.episodes, (done_episodes // cfg.checkpoint_every + 1) * cfg.checkpoint_every)
+            obs = vec.reset(done_episodes, stop)
+            states = vec.states
+            returns = np.zeros((k_envs, n_agents))
+            lengths = np.zeros(k_envs, dtype=np.int64)
+            rounds: list[dict[str, float]] = []
+            while not vec.done:
+                live = np.flatnonzero(vec.active)
+                episodes = vec.episode[live]
+                learner.begin_episode(int(episodes.max()))  # the counter a checkpoint keeps (acting reads ``natures``)
+                rows_fn = vec.transition_rows()
+                decisions = learner.act_batch(obs[live], states[live], natures=episodes, explore=True,
+                                              transition_rows=[rows_fn[c] for c in live])
+                actions: list[list[Any] | None] = [None] * k_envs
+                kernels: list[np.ndarray | None] = [None] * k_envs
+                pushes: list[np.ndarray | None] = [None] * k_envs
+                for c, d in zip(live, decisions, strict=True):
+                    actions[c], kernels[c], pushes[c] = d.actions, d.next_state_distribution, d.physical_delta
+                step = vec.step(actions, next_state_distributions=kernels, physical_deltas=pushes)
+                steps_before, size_before = learner.steps, len(learner.buffer)
+                results = [step.results[c] for c in live]
+                learner.store_batch(obs[live], states[live], decisions, results,  # type: ignore[arg-type]
+                                    step.next_states[live])
+                rounds += learner.run_updates(learner.updates_due(steps_before, size_before))
+                returns[live] += step.rewards[live]
+                lengths[live] += 1
+                obs, states = step.obs, step.states
+                ended = np.flatnonzero(step.ended)
+                if ended.size == 0:
+                    continue
+                averaged = _averaged(rounds)  # the update rounds since the last row, shared by the rows ending now
+                rounds = []
+                for c in ended:
+                    ret = returns[c].copy()
+                    row: dict[str, float] = {"episode": done_episodes + 1, "global_step": learner.steps,
+                                             "charts/episodic_return": float(ret.mean()),
+                                             "charts/episode_length": int(lengths[c])}
+                    row |= {f"charts/episodic_return_{i}": float(v) for i, v in enumerate(ret)}
+                    row |= averaged
+                    returns[c], lengths[c] = 0.0, 0
+                    if cfg.eval_every and (done_episodes + 1) % cfg.eval_every == 0:
+                        row |= evaluate(learner, eval_env, cfg.eval_episodes, cfg.seed)
+                    rows.append(row)
+                    sps = (learner.steps - steps_start) / max(time.perf_counter() - t_start, 1e-9)
+                    if writer is not None:
+                        for key, v in row.items():
+                            if key not in ("episode", "global_step") and math.isfinite(v):
+                                writer.add_scalar(key, v, learner.steps)
+                        writer.add_scalar("charts/steps_per_second", sps, learner.steps)
+                    critic = row.get("losses/critic_0")
+                    bar.set_postfix(ret=f"{row['charts/episodic_return']:.3g}",
+                                    critic="-" if critic is None else f"{critic:.3g}", sps=f"{sps:.0f}")
+                    bar.update(1)
+                    done_episodes += 1
+            checkpoint(done_episodes)
     except DivergenceError as err:
         status, message = "diverged", f"{err} (training stopped; the last good checkpoint is kept)"
         done_episodes = saved_episode or 0
