@@ -8,11 +8,12 @@ sets ``func=run_train``). Examples::
     are-ref train --env tabular:coordination --algo maddpg --episodes 200 --preset tiny --out runs/coord
     are-ref train --env simple_spread --algo are_ac --resume --out runs/train/simple_spread-are_ac-mid-111
     are-ref train --env tabular:two_state --decomposition --episodes 50 --preset tiny
+    are-ref train --env simple_spread --algo are_ac --num-envs 64 --device cuda
 
 Exit status (:mod:`are_ref.cli_args`): 0 finished, 1 diverged (the message names the network and the step), 2 bad
-input (one line on stderr naming the problem: an option given twice, a seed outside 0..2**32-1, ``--threads 0``, a
-damaged or refused checkpoint), 3 a fault of the machine or the files (a run folder made read-only: the message says
-where the last checkpoint is), 130 interrupted (Ctrl-C: the same).
+input (one line on stderr naming the problem: an option given twice, a seed outside 0..2**32-1, ``--threads 0``,
+``--num-envs 0``, a damaged or refused checkpoint), 3 a fault of the machine or the files (a run folder made
+read-only: the message says where the last checkpoint is), 130 interrupted (Ctrl-C: the same).
 
 ``--resume --out DIR`` reads the run's configuration from ``DIR/config.json``: options given beside it must agree
 with it, except those a resume may change (``--episodes``, ``--device``, ``--threads``, progress and TensorBoard);
@@ -95,6 +96,10 @@ def add_train_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--no-tensorboard", action="store_true", help="no TensorBoard events")
     p.add_argument("--threads", type=positive_int, default=None,
                    help="torch CPU threads, 1 or more (default: torch's choice)")
+    p.add_argument("--num-envs", type=positive_int, default=1, metavar="K",
+                   help="environment copies stepped together (vectorised rollouts: every network evaluated once "
+                   "per step on the K observations; the update schedule counts every copy's steps, so the updates "
+                   "per environment step do not change; default: 1, the single environment)")
     p.add_argument("--decomposition", action="store_true",
                    help="run the uncertainty-decomposition analysis of §4.4 instead (train on the nominal "
                    "environment for --episodes, then measure the entropies of Eq. 23 and Eq. 27 under "
@@ -121,7 +126,8 @@ _FIELD_OF = {"env": "env", "algo": "algo", "noise": "noise", "seed": "seed", "ep
              "device": "device", "eval_every": "eval_every", "eval_episodes": "eval_episodes",
              "checkpoint_every": "checkpoint_every", "preset": "preset", "config": "config",
              "no_train_noise": "train_noise", "episode_length": "episode_length", "discrete": "discrete",
-             "no_progress": "progress", "no_tensorboard": "tensorboard", "threads": "threads"}
+             "no_progress": "progress", "no_tensorboard": "tensorboard", "threads": "threads",
+             "num_envs": "num_envs"}
 
 
 def _saved_config(out: str) -> dict[str, Any]:
@@ -149,6 +155,8 @@ def run_train(args: argparse.Namespace) -> int:
     out = args.out if args.out is not None else _default_out(args)
     check_output_dir(out, "--out")  # before computing: '' (refused, not the default), a file, an unwritable folder
     if args.decomposition:
+        if args.num_envs != 1:
+            raise ValueError("--num-envs applies to training; --decomposition runs one environment")
         from deep.decomposition import run_decomposition
 
         report = run_decomposition(
@@ -169,7 +177,7 @@ def run_train(args: argparse.Namespace) -> int:
         checkpoint_every=args.checkpoint_every, preset=args.preset, config=overrides,
         train_noise=not args.no_train_noise, episode_length=args.episode_length,
         discrete=True if args.discrete else None, progress=False if args.no_progress else None,
-        tensorboard=not args.no_tensorboard, threads=args.threads,
+        tensorboard=not args.no_tensorboard, threads=args.threads, num_envs=args.num_envs,
     )
     if args.resume:
         if args.out is None:
