@@ -13,6 +13,9 @@ evaluation of §4.2–4.3 uses both at once ("combined"), §4.4–4.5 one at a t
 
 From ρ to a noise scale (the one mapping used everywhere)
 -------------------------------------------------------
+This mapping, and every σ_ref of the wrappers, is this project's choice: the paper says ρ_env and ρ_int "do not
+directly set a fixed additive-noise scale" (§4.1, likewise B.3) and gives none.
+
 Continuous coordinates (actions, physical state). Each coordinate has a reference standard deviation σ_ref (the
 environment's ``noise_scale``; for actions :data:`ACTION_NOISE_REF` × (high − low)). The KL ball of radius ρ around
 a Gaussian of standard deviation σ_ref holds exactly the mean shifts δ with
