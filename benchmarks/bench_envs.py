@@ -10,13 +10,20 @@ actions are stepped through
   ``MultiWalkerEnv`` (one ``step(action, i, is_last)`` per walker, then ``observe(i)`` per walker); a reset every
   50 steps (Table 2's episode length) or when the simulator says the episode ended;
 - **raw + state**: the same with the simulator's ``state()`` read once per step, as a centralised critic needs;
+- **core** (MaMuJoCo only): the single-agent Gymnasium environment that MaMuJoCo's ``parallel_env`` wraps, stepped
+  with the same global action (``map_local_actions_to_global_action``) and reset the same way: the MuJoCo physics,
+  reward and the Gymnasium observation (= MaMuJoCo's ``state()``), without MaMuJoCo's per-agent observation
+  building (``obsk.build_obs``), which the raw column pays on every step and the wrapper replaces by one index
+  gather (:class:`deep.envs.mamujoco.ObsGather`). The wrapper cannot be faster than this floor; its overhead over
+  it is the wrapper's whole cost, observations included;
 - **wrapper**: ``make_env(name)`` (noise off) driven as ``deep.train.run_episode`` drives it: ``reset``,
   ``state()``, then per step ``step(actions)`` (validated actions, observations, rewards, flags, the info's
   nominal next state) and ``state()``.
 
 Each is timed in interleaved blocks of CPU time (``time.process_time``: other processes on a shared machine do
 not enter) and reports its best block; **overhead** = wrapper time per step / raw time per step − 1, the target
-being ≤ 15 % on every environment. Prints a Markdown table; ``--json`` also writes the figures.
+being ≤ 15 % on every environment; also shown against raw + state (what a centralised critic's loop must pay at
+least) and, on MaMuJoCo, against the core. Prints a Markdown table; ``--json`` also writes the figures.
 """
 
 from __future__ import annotations
@@ -35,6 +42,7 @@ import numpy as np
 
 from deep.envs import ENV_NAMES, make_env
 from deep.envs.conformance import random_actions
+from deep.envs.mamujoco import MAMUJOCO_TASKS
 
 EPISODE = 50
 TARGET = 0.15
@@ -42,17 +50,29 @@ TARGET = 0.15
 
 @dataclass(frozen=True)
 class EnvOverhead:
-    """Steps per CPU second of the raw simulator, with its ``state()``, and of the wrapper (best blocks)."""
+    """Steps per CPU second of the raw simulator, with its ``state()``, of the core (MaMuJoCo; else None) and of
+    the wrapper (best blocks)."""
 
     env: str
     raw_steps_per_s: float
     raw_state_steps_per_s: float
     wrapper_steps_per_s: float
+    core_steps_per_s: float | None = None
 
     @property
     def overhead(self) -> float:
         """Wrapper time per step over raw time per step, minus 1."""
         return self.raw_steps_per_s / self.wrapper_steps_per_s - 1.0
+
+    @property
+    def overhead_vs_state(self) -> float:
+        """Wrapper time per step over raw + state() time per step, minus 1."""
+        return self.raw_state_steps_per_s / self.wrapper_steps_per_s - 1.0
+
+    @property
+    def overhead_vs_core(self) -> float | None:
+        """Wrapper time per step over the core's, minus 1 (MaMuJoCo; else None)."""
+        return None if self.core_steps_per_s is None else self.core_steps_per_s / self.wrapper_steps_per_s - 1.0
 
 
 def _raw_stepper(name: str, with_state: bool) -> tuple[Callable[[list[Any], int], None], Callable[[], None]]:
@@ -92,8 +112,6 @@ def _raw_stepper(name: str, with_state: bool) -> tuple[Callable[[list[Any], int]
     else:
         from gymnasium_robotics import mamujoco_v1
 
-        from deep.envs.mamujoco import MAMUJOCO_TASKS
-
         scenario, conf = MAMUJOCO_TASKS[name]
         env = mamujoco_v1.parallel_env(scenario, conf, max_episode_steps=EPISODE)
     names = list(env.possible_agents)
@@ -110,6 +128,26 @@ def _raw_stepper(name: str, with_state: bool) -> tuple[Callable[[list[Any], int]
         count["t"] = 0 if (count["t"] + 1 >= EPISODE or ended) else count["t"] + 1
 
     return step_pz, env.close
+
+
+def _core_stepper(name: str) -> tuple[Callable[[list[Any], int], None], Callable[[], None]]:
+    """(step(actions, seed), close) of the Gymnasium environment inside MaMuJoCo's ``parallel_env`` (the module
+    docstring's core): resets every EPISODE steps or when it terminates."""
+    from gymnasium_robotics import mamujoco_v1
+
+    scenario, conf = MAMUJOCO_TASKS[name]
+    env: Any = mamujoco_v1.parallel_env(scenario, conf, max_episode_steps=EPISODE)
+    gym, names = env.single_agent_env, list(env.possible_agents)
+    count = {"t": 0}
+
+    def step(actions: list[Any], seed: int) -> None:
+        if count["t"] == 0:
+            gym.reset(seed=seed)
+        global_action = env.map_local_actions_to_global_action(dict(zip(names, actions, strict=True)))
+        _, _, term, trunc, _ = gym.step(global_action)
+        count["t"] = 0 if (count["t"] + 1 >= EPISODE or term or trunc) else count["t"] + 1
+
+    return step, env.close
 
 
 def _wrapper_stepper(name: str) -> tuple[Callable[[list[Any], int], None], Callable[[], None]]:
@@ -140,6 +178,8 @@ def measure(name: str, *, rounds: int, block: int, seed: int = 0) -> EnvOverhead
         "raw_state": _raw_stepper(name, with_state=True),
         "wrapper": _wrapper_stepper(name),
     }
+    if name in MAMUJOCO_TASKS:
+        steppers["core"] = _core_stepper(name)
     best = dict.fromkeys(steppers, 0.0)
     try:
         for r in range(rounds + 1):  # the first round warms up
@@ -153,7 +193,7 @@ def measure(name: str, *, rounds: int, block: int, seed: int = 0) -> EnvOverhead
     finally:
         for _, close in steppers.values():
             close()
-    return EnvOverhead(name, best["raw"], best["raw_state"], best["wrapper"])
+    return EnvOverhead(name, best["raw"], best["raw_state"], best["wrapper"], best.get("core"))
 
 
 def run(envs: Sequence[str], *, quick: bool) -> tuple[str, list[EnvOverhead]]:
@@ -163,14 +203,18 @@ def run(envs: Sequence[str], *, quick: bool) -> tuple[str, list[EnvOverhead]]:
         f"Environment wrappers against the raw simulators, noise off, uniform random actions, episodes of {EPISODE}"
         f" steps; best of {rounds} interleaved blocks of {block} steps, per second of this process's CPU time.",
         "",
-        "| env | raw steps/s | raw + state() steps/s | wrapper steps/s | overhead vs raw | ≤ 15 % |",
-        "|---|---:|---:|---:|---:|:---:|",
+        "| env | raw steps/s | raw + state() steps/s | core steps/s | wrapper steps/s | overhead vs raw | ≤ 15 % "
+        "| vs raw + state() | vs core |",
+        "|---|---:|---:|---:|---:|---:|:---:|---:|---:|",
     ]
     for m in results:
         ok = "yes" if m.overhead <= TARGET else "no"
+        core = "–" if m.core_steps_per_s is None else f"{m.core_steps_per_s:.0f}"
+        vs_core = m.overhead_vs_core
         lines.append(
-            f"| {m.env} | {m.raw_steps_per_s:.0f} | {m.raw_state_steps_per_s:.0f} | {m.wrapper_steps_per_s:.0f} | "
-            f"{100 * m.overhead:+.1f} % | {ok} |"
+            f"| {m.env} | {m.raw_steps_per_s:.0f} | {m.raw_state_steps_per_s:.0f} | {core} | "
+            f"{m.wrapper_steps_per_s:.0f} | {100 * m.overhead:+.1f} % | {ok} | {100 * m.overhead_vs_state:+.1f} % | "
+            f"{'–' if vs_core is None else f'{100 * vs_core:+.1f} %'} |"
         )
     return "\n".join(lines), results
 
@@ -190,7 +234,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         table, results = run(envs, quick=args.quick)
     print(table)
     if args.json is not None:
-        args.json.write_text(json.dumps([{**asdict(m), "overhead": m.overhead} for m in results], indent=2) + "\n")
+        figures = [{**asdict(m), "overhead": m.overhead, "overhead_vs_state": m.overhead_vs_state,
+                    "overhead_vs_core": m.overhead_vs_core} for m in results]
+        args.json.write_text(json.dumps(figures, indent=2) + "\n")
     return 0
 
 

@@ -1,11 +1,11 @@
-"""Multiwalker (PettingZoo SISL, ``multiwalker_v9``): 3 bipedal walkers carrying a package.
+"""Multiwalker (PettingZoo SISL, ``multiwalker_v10`` in PettingZoo 1.28): 3 bipedal walkers carrying a package.
 
 One of the paper's benchmarks: a column of Table 1 (beside Keep-Away, Physical Deception and Predator-Prey),
 although §4.1 and Appendix B.1 do not describe it; the configuration below is therefore PettingZoo's default,
 with the changes listed. Its Table 1 metric is the walkers' mean return per step (:mod:`deep.envs.roles`).
 
 The wrapper drives PettingZoo's own simulator class, ``pettingzoo.sisl.multiwalker.multiwalker_base.MultiWalkerEnv``
-(the object ``multiwalker_v9.raw_env`` wraps), stepping all walkers in one parallel step exactly as the AEC
+(the object ``multiwalker_v10.raw_env`` wraps), stepping all walkers in one parallel step exactly as the AEC
 wrapper does (each walker's motors are set, then one Box2D step). It keeps PettingZoo's defaults
 (``n_walkers=3``, shared reward, ``terminate_on_fall=True``) with one change: ``remove_on_fall=False``, so
 that a fallen walker's bodies stay in the world and the observations, state and noise keep a fixed shape.
