@@ -63,7 +63,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -109,6 +109,10 @@ class AREResult:
         ``exploitability.certified`` and ``exploitability.total`` ≤ tol.
     message : str
         What was done and why, in one or two sentences.
+    existence : str
+        ``pure_search`` only (perturb_own with kl): its :attr:`~tabular.pure_search.PureSearchResult.status`
+        ("pure_equilibrium", "mixed_equilibrium", "no_pure_equilibrium": certified, no pure profile is an ARE, or
+        "undecided"); "" for the other methods.
     """
 
     policy: list[Array]
@@ -118,6 +122,7 @@ class AREResult:
     method: str
     converged: bool
     message: str
+    existence: str = ""
 
 
 def is_zero_sum(game: Game, atol: float = 1e-12) -> bool:
@@ -600,7 +605,8 @@ def solve_are(
         return _br_dynamics(game, spec, tol, max_iter, progress)
     if method == "pure_search":
         ps = pure_search(game, spec, tol=tol, seed=seed)
-        return _result(game, spec, ps.policy, tol, ps.rounds, "pure_search", ps.message, ps.certificate)
+        return replace(_result(game, spec, ps.policy, tol, ps.rounds, "pure_search", ps.message, ps.certificate),
+                       existence=ps.status)
     if game.n_agents == 1:
         return _best_response_method(game, spec, tol, max_iter)
     return _homotopy(game, spec, tol, max_iter, progress, seed)
