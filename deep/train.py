@@ -11,6 +11,19 @@ is due (every ``update_every`` steps; Alg. 1 updates once per 50-step episode). 
 :mod:`deep.envs.noise`) is on during training (``train_noise``) and during every evaluation (the combined setting:
 both sources at the level's ρ).
 
+Vectorised rollouts (``num_envs`` = K, :mod:`deep.envs.vector`): K copies of the environment run the episodes
+together — in each segment of episodes between two checkpoints, copy c runs episodes first + c, first + c + K, …
+with episode e's seed and nature e mod N, auto-reset when one ends — and every step is one
+:func:`step_copies`: the K decisions from one forward pass per network
+(:meth:`~deep.learner.MultiAgentLearner.act_batch`), the K environment steps, the K transitions stored, then the
+update rounds due. The schedule is counted in environment steps, every copy's included
+(:meth:`~deep.learner.MultiAgentLearner.updates_due`): a round for every ``update_every`` steps, i.e. every
+update_every / K iterations when K ≤ update_every and about K / update_every rounds per iteration beyond, so Table
+2's updates per environment step do not depend on K (tested for K = 1, 4, 64). metrics.csv keeps one row per
+episode, in the order episodes end (the update rounds since the previous row are averaged into the rows that end
+at one step); evaluation (K = 1, with its own seeds) and checkpoints come at the same episode counts as before. K = 1
+is the unvectorised loop exactly (same seeds → identical metrics.csv, tested against it).
+
 Outputs, under ``out``::
 
     config.json       the TrainConfig, the algorithm's full config, the environment spec, versions (python, torch,
@@ -79,10 +92,11 @@ from deep.envs.base import MultiAgentEnv, StepResult
 from deep.envs.noise import NOISE_LEVELS
 from deep.envs.registry import ENV_NAMES, TABULAR_PREFIX, make_env
 from deep.envs.roles import evaluation_columns
-from deep.envs.vector import VectorEnv, episode_seed, make_vector_env
+from deep.envs.vector import VectorEnv, VectorStep, episode_seed, make_vector_env
 from deep.learner import MultiAgentLearner
 
-__all__ = ["TrainConfig", "TrainResult", "evaluate", "load_learner", "make_learner_for", "run_episode", "train"]
+__all__ = ["CopiesStep", "TrainConfig", "TrainResult", "evaluate", "load_learner", "make_learner_for", "run_episode",
+           "step_copies", "train"]
 
 CHECKPOINT = "checkpoint.pt"
 #: Where a damaged ``checkpoint.pt`` is set aside when the run resumes from the previous one.
@@ -315,6 +329,40 @@ def run_episode(
             return returns, t, rounds
 
 
+@dataclass(frozen=True)
+class CopiesStep:
+    """One training step of the K copies (:func:`step_copies`): the vector step and the update rounds it made due
+    (each round's metrics, as :meth:`~deep.learner.MultiAgentLearner.run_updates` returns them)."""
+
+    step: VectorStep
+    rounds: list[dict[str, float]]
+
+
+def step_copies(vec: VectorEnv, learner: MultiAgentLearner, obs: np.ndarray, states: np.ndarray) -> CopiesStep:
+    """One training step of every active copy of ``vec`` (Alg. 1 lines 4–22, vectorised): the K decisions in one
+    :meth:`~deep.learner.MultiAgentLearner.act_batch` (copy c's active nature: its episode mod N), the K
+    environment steps (kernel rows, physical pushes), the K transitions stored, then the update rounds due
+    (:meth:`~deep.learner.MultiAgentLearner.updates_due`: counted in environment steps). ``obs`` (K, N, obs_max)
+    and ``states`` (K, S) are what the copies act on (``vec.obs``/``vec.states``, or the previous step's)."""
+    live = np.flatnonzero(vec.active)
+    episodes = vec.episode[live]
+    learner.begin_episode(int(episodes.max()))  # the counter a checkpoint keeps (acting reads ``natures``)
+    rows_fn = vec.transition_rows()
+    decisions = learner.act_batch(obs[live], states[live], natures=episodes, explore=True,
+                                  transition_rows=[rows_fn[c] for c in live])
+    k = vec.num_envs
+    actions: list[list[Any] | None] = [None] * k
+    kernels: list[np.ndarray | None] = [None] * k
+    pushes: list[np.ndarray | None] = [None] * k
+    for c, d in zip(live, decisions, strict=True):
+        actions[c], kernels[c], pushes[c] = d.actions, d.next_state_distribution, d.physical_delta
+    step = vec.step(actions, next_state_distributions=kernels, physical_deltas=pushes)
+    steps_before, size_before = learner.steps, len(learner.buffer)
+    results = [r for r in (step.results[c] for c in live) if r is not None]
+    learner.store_batch(obs[live], states[live], decisions, results, step.next_states[live])
+    return CopiesStep(step, learner.run_updates(learner.updates_due(steps_before, size_before)))
+
+
 def evaluate(learner: MultiAgentLearner, env: MultiAgentEnv, episodes: int, seed: int) -> dict[str, float]:
     """Mean return over ``episodes`` evaluation episodes (no exploration, no adversaries; the env's noise on),
     with fixed seeds and a private generator, so that the learner's own randomness is untouched."""
@@ -532,22 +580,9 @@ def _train(cfg: TrainConfig, out: Path, ckpt_path: Path, vec: VectorEnv, eval_en
             rounds: list[dict[str, float]] = []
             while not vec.done:
                 live = np.flatnonzero(vec.active)
-                episodes = vec.episode[live]
-                learner.begin_episode(int(episodes.max()))  # the counter a checkpoint keeps (acting reads ``natures``)
-                rows_fn = vec.transition_rows()
-                decisions = learner.act_batch(obs[live], states[live], natures=episodes, explore=True,
-                                              transition_rows=[rows_fn[c] for c in live])
-                actions: list[list[Any] | None] = [None] * k_envs
-                kernels: list[np.ndarray | None] = [None] * k_envs
-                pushes: list[np.ndarray | None] = [None] * k_envs
-                for c, d in zip(live, decisions, strict=True):
-                    actions[c], kernels[c], pushes[c] = d.actions, d.next_state_distribution, d.physical_delta
-                step = vec.step(actions, next_state_distributions=kernels, physical_deltas=pushes)
-                steps_before, size_before = learner.steps, len(learner.buffer)
-                results = [step.results[c] for c in live]
-                learner.store_batch(obs[live], states[live], decisions, results,  # type: ignore[arg-type]
-                                    step.next_states[live])
-                rounds += learner.run_updates(learner.updates_due(steps_before, size_before))
+                out_step = step_copies(vec, learner, obs, states)
+                step = out_step.step
+                rounds += out_step.rounds
                 returns[live] += step.rewards[live]
                 lengths[live] += 1
                 obs, states = step.obs, step.states
