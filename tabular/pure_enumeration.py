@@ -131,7 +131,7 @@ class PureBackup:
     ----------
     value : (...,) float64   R + γ × the primal value (a feasible kernel): an upper bound on Q̲ up to ``slack``.
     lower : (...,) float64   R + γ × the dual bound: a lower bound on Q̲.
-    slack : float            added to ``value`` for a rigorous upper bound (the worst case's divergence tolerance).
+    slack : float            added to ``value`` for an upper bound (the worst case's divergence tolerance).
     p_bar : (..., S) float64 the worst-case rows (the kernel itself with the environment off).
     """
 
@@ -153,7 +153,9 @@ def pure_backup(R: Array, P: Array, gamma: float, V: Array, spec: UncertaintySpe
         return PureBackup(q, q, 4e-16 * (1.0 + float(np.max(np.abs(q), initial=0.0))), P)
     wc = worst_case(np.broadcast_to(Vb, P.shape), P, spec.rho_env, spec.family)
     span = float(np.max(np.ptp(V, axis=1), initial=0.0))
-    return PureBackup(R + gamma * wc.value, R + gamma * np.minimum(wc.dual, wc.value), 1e-9 * (1.0 + span), wc.p)
+    # p is in the ball up to DIVERGENCE_RTOL·r, which moves the value by at most λ·1e-11·r ≤ 1e-11·span(V)
+    # (the value is convex and decreasing in r, so λ r ≤ value(0) − value(r) ≤ span): slack 10x that
+    return PureBackup(R + gamma * wc.value, R + gamma * np.minimum(wc.dual, wc.value), 1e-10 * (1.0 + span), wc.p)
 
 
 @dataclass(frozen=True)
