@@ -69,6 +69,7 @@ class Outcome:
     wall: float
     cpu: float
     message: str
+    existence: str = ""  # pure_search's status (perturb_own with kl), "" otherwise
 
 
 def draw_cases(per_cell: int, cells: list[tuple[str, str, bool]], seed: int = 18) -> list[Case]:
@@ -97,7 +98,8 @@ def run_case(case: Case) -> Outcome:
     t0, c0 = time.perf_counter(), time.process_time()
     res = solve_are(g, spec, tol=tol)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-    return Outcome(case, res.converged, res.exploitability.total, tol, res.method, wall, cpu, res.message)
+    return Outcome(case, res.converged, res.exploitability.total, tol, res.method, wall, cpu, res.message,
+                   res.existence)
 
 
 def sequential_bracket(case: Case) -> tuple[bool, bool, float, float]:
@@ -162,6 +164,13 @@ def main(argv: list[str] | None = None) -> int:
         sm = _summary(outcomes)
         print(f"| all | | | {sm['n']} | {100 * sm['certified']:.1f} % | {sm['median_wall']:.2f} | "
               f"{sm['worst_wall']:.2f} | {sm['median_cpu']:.2f} | {sm['worst_cpu']:.2f} |")
+    for cell in cells:  # pure_search's cells: certified AREs, certified non-existence, undecided (existence field)
+        rows = [o for o in outcomes if (o.case.family, o.case.structure, o.case.perturb_own) == cell and o.existence]
+        if rows:
+            ok, no = sum(r.converged for r in rows), sum(r.existence == "no_pure_equilibrium" for r in rows)
+            print(f"{cell[0]}/{cell[1]}/{'on' if cell[2] else 'off'}: {ok} certified ARE ("
+                  f"{sum(r.existence == 'mixed_equilibrium' for r in rows)} mixed), {no} certified no pure ARE, "
+                  f"{len(rows) - ok - no} undecided; decided {100 * (ok + no) / len(rows):.1f} %")
     seq_rows = []
     if args.sequential > 0:
         seq_cases = draw_cases(args.sequential, [("kl", "sequential", False), ("entropy", "sequential", False)],
