@@ -187,3 +187,13 @@ def test_bad_inputs() -> None:
     with pytest.raises(ValueError, match="noise"):
         random_better_response(g, _spec(), noise=2.0)
     assert enumerate_pure(g, _spec(), limit=1).status == "too_large"
+
+
+def test_one_agent_game_is_its_robust_mdp() -> None:
+    g = games.make("random", n_agents=1, n_states=3, n_actions=3, seed=1, gamma=0.9)
+    spec = _spec()
+    res = enumerate_pure(g, spec, tol=1e-8)
+    assert res.status == "pure_equilibrium" and res.others == 1
+    assert res.actions is not None
+    br = robust_best_response(g, one_hot(g, res.actions), 0, spec, eps=1e-10)
+    np.testing.assert_allclose(res.certificate.policy_values[0] if res.certificate else np.nan, br.values, atol=1e-8)
