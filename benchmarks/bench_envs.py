@@ -196,8 +196,12 @@ def measure(name: str, *, rounds: int, block: int, seed: int = 0) -> EnvOverhead
     return EnvOverhead(name, best["raw"], best["raw_state"], best["wrapper"], best.get("core"))
 
 
-def run(envs: Sequence[str], *, quick: bool) -> tuple[str, list[EnvOverhead]]:
-    rounds, block = (3, 300) if quick else (7, 1000)
+def run(envs: Sequence[str], *, quick: bool, rounds: int | None = None, block: int | None = None
+        ) -> tuple[str, list[EnvOverhead]]:
+    """Measure ``envs`` (best of ``rounds`` blocks of ``block`` steps; defaults 3 × 300 with ``quick``, else
+    7 × 1000) and return the Markdown table with the figures."""
+    rounds = rounds if rounds is not None else (3 if quick else 7)
+    block = block if block is not None else (300 if quick else 1000)
     results = [measure(name, rounds=rounds, block=block) for name in envs]
     lines = [
         f"Environment wrappers against the raw simulators, noise off, uniform random actions, episodes of {EPISODE}"
