@@ -59,13 +59,37 @@ from torch import nn
 
 from are_ref.spec import UncertaintySpec
 from are_ref.worst_case import worst_case
-from deep.adversary import gaussian_shift_kl, torch_family
+from deep.adversary import gaussian_ball_shift, gaussian_shift_kl, torch_family
 from deep.config import RobustConfig
 from deep.envs.base import EnvSpec
 from deep.learner import MultiAgentLearner
 from deep.records import NominalPlay, RolloutPerturbation, TensorBatch
 
-__all__ = ["AREAC", "AREACConfig", "EOM", "GUM", "IOM", "VARIANTS"]
+__all__ = ["AREAC", "AREACConfig", "EOM", "GUM", "IOM", "UPDATE_IMPLS", "VARIANTS"]
+
+UPDATE_IMPLS = ("fused", "reference")
+"""The update rounds :class:`AREACConfig`'s ``update_impl`` selects."""
+
+
+@dataclass
+class _Shared:
+    """What the fused update round (:meth:`AREAC._round_fused`) computes once and several of its losses read.
+
+    All without gradient except ``env_raw`` and ``env_shift``, whose graphs the environment adversary's step
+    reuses (its parameters, and its inputs, are those of the round's start until that step)."""
+
+    play_next: NominalPlay | None = None
+    """The target actors' play at the next observations (N, B, ·); None on finite games."""
+    play_nominal: NominalPlay | None = None
+    """The same at the nominal (unpushed) next observations (the object ``play_next`` where they coincide)."""
+    play_states: NominalPlay | None = None
+    """Finite games: the target actors' play at every state."""
+    env_raw: torch.Tensor | None = None
+    """Nature's environment output at the transitions (N, B, env_dim), with its graph."""
+    dyn_sigma: torch.Tensor | None = None
+    """Continuous states: φ's σ(s, a) (B, S)."""
+    env_shift: torch.Tensor | None = None
+    """Continuous states: the next-state shift δ_s (N, B, S) of ``env_raw``, with its graph."""
 
 
 @dataclass
@@ -97,6 +121,15 @@ class AREACConfig(RobustConfig):
     the scores at O(1), where a two-category adversary can turn within a few steps (without it the fixed-β share
     of the tilt's gradient grows ‖z‖ for as long as one side is the worst case, and the time to turn grows with
     it). 0 = Eq. 18–19 as written."""
+    update_impl: str = "fused"
+    """How the update round is computed; both compute the same quantities in the same order (equal to float32
+    rounding, tested in ``tests/test_deep_update_fused.py``). "fused" (the default): what the round's losses share is
+    computed once (:meth:`AREAC._round_fused`): the target actors' play at the next states, φ's σ(s, a), nature's
+    environment output (its parameters do not change before its own step), and — with continuous actions — the
+    target critic at the perturbed and at the nominal next state in one pass, and the values of Eq. 19's score
+    function only at the transitions each nature pushed (the others do not enter its loss). "reference": the round
+    as first written, kept to test the fused one against and to benchmark beside it (``benchmarks/bench_deep.py``
+    reports both)."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -112,6 +145,8 @@ class AREACConfig(RobustConfig):
         if self.joint_adversary and self.structure != "rectangular":
             raise ValueError("the joint (GUM) adversary maximises both sources at once: structure='rectangular'")
         _positive_or_zero("score_penalty", self.score_penalty)
+        if self.update_impl not in UPDATE_IMPLS:
+            raise ValueError(f"update_impl must be one of {UPDATE_IMPLS}, got {self.update_impl!r}")
 
 
 VARIANTS: dict[str, dict[str, Any]] = {
@@ -247,11 +282,12 @@ class AREAC(MultiAgentLearner):
     # ------------------------------------------------------------------------------------------------------------
     # the robust target
 
-    def state_values(self, critic: nn.Module, actor: nn.Module) -> torch.Tensor:
-        """Finite games: V̲_i(x) at every state x (N, S) under nature's interaction perturbation (no gradient)."""
+    def state_values(self, critic: nn.Module, actor: nn.Module, play: NominalPlay | None = None) -> torch.Tensor:
+        """Finite games: V̲_i(x) at every state x (N, S) under nature's interaction perturbation (no gradient);
+        ``play``: ``actor``'s play at every state when already computed."""
         with torch.no_grad():
             x, obs = self.finite_states()
-            play = self.nominal_play(actor, obs)
+            play = self.nominal_play(actor, obs) if play is None else play
             assert play.logp is not None
             log_q, _ = self.interaction_perturbation(x, play, obs, critic)
             return self.discrete_value(critic, x, play.logp, log_q)[0]
@@ -334,15 +370,116 @@ class AREAC(MultiAgentLearner):
         return batch.rewards + self.config.gamma * batch.not_done * nxt
 
     @torch.no_grad()
-    def value_at(self, critic: nn.Module, x: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
+    def value_at(self, critic: nn.Module, x: torch.Tensor, obs: torch.Tensor,
+                 play: NominalPlay | None = None) -> torch.Tensor:
         """V̲_i(x) (N, B) at continuous states x (N, B, S) with observations obs (N, B, obs_max): the target actors'
-        play under nature's interaction perturbation, valued by ``critic``."""
-        play = self.nominal_play(self.actor_target, obs)
+        play under nature's interaction perturbation, valued by ``critic``; ``play``: the target actors' play at
+        ``obs`` when already computed."""
+        play = self.nominal_play(self.actor_target, obs) if play is None else play
         pert, _ = self.interaction_perturbation(x, play, obs)
         if self.discrete:
             assert play.logp is not None
             return self.discrete_value(critic, x, play.logp, pert)[0]
         return self.q_values(critic, x, pert)
+
+    @torch.no_grad()
+    def value_at_rows(self, critic: nn.Module, states: torch.Tensor, obs: torch.Tensor, idx: torch.Tensor,
+                      play: NominalPlay) -> torch.Tensor:
+        """Continuous actions: :meth:`value_at` for agent i at its rows idx[i] only: V̲_i(states[idx[i, j]]) (N, c)
+        for states (M, S), obs (N, M, obs_max), idx (N, c) long, ``play`` the target actors' play at ``obs``
+        (:meth:`deep.nature.NaturePerturbations.interaction_perturbation_rows`)."""
+        x = states[idx]  # (N, c, S)
+        return self.q_values(critic, x, self.interaction_perturbation_rows(x, play, obs, idx))
+
+    def _values_deterministic(self) -> bool:
+        """Whether evaluating V̲ draws no random numbers (no sampled expectation, no Eq. 27 estimate), so that two
+        evaluations of the same V̲ on the same inputs are one."""
+        if self.discrete and self.expectation_mode() == "sample":
+            return False
+        return self.exact or not self.interaction_on or self.family == "kl"
+
+    def _shared_inputs(self, batch: TensorBatch) -> _Shared:
+        """The fused round's :class:`_Shared` inputs, computed at the round's start (where the reference round
+        first computes nature's environment output, so the same random numbers are drawn in the same order)."""
+        sh = _Shared()
+        if self.environment_on and not self.exact:
+            sh.env_raw = self.environment_raw(batch.state, batch.flat, self._conditioning(batch))
+        with torch.no_grad():
+            if self.finite:
+                sh.play_states = self.nominal_play(self.actor_target, self.finite_states()[1])
+            else:
+                sh.play_next = self.nominal_play(self.actor_target, batch.next_obs)
+                sh.play_nominal = (sh.play_next if batch.nominal_next_obs is None
+                                   else self.nominal_play(self.actor_target, batch.nominal_next_obs))
+                if sh.env_raw is not None:
+                    assert self.dynamics is not None
+                    sh.dyn_sigma = self.dynamics.std(batch.state, batch.flat)
+        if sh.env_raw is not None and sh.dyn_sigma is not None:
+            assert self.rho_env is not None
+            sh.env_shift = gaussian_ball_shift(sh.env_raw[..., : self.S], sh.dyn_sigma.unsqueeze(0), self.rho_env)
+        return sh
+
+    @torch.no_grad()
+    def _fused_targets(self, batch: TensorBatch, sh: _Shared) -> tuple[list[torch.Tensor], torch.Tensor | None]:
+        """:meth:`robust_targets` for the agents' (and nature's) target critics and :meth:`nominal_target`, from the
+        shared inputs, drawing what they draw in the same order. Continuous actions: the target critic's values at
+        the perturbed and at the nominal next states in one pass."""
+        n = self.n
+        critics = ([self.critic_target, self.adv_critic_target] if self.adv_critic is not self.critic
+                   else [self.critic_target])
+        nominal = self.nominal_critic is not None
+        gamma = self.config.gamma
+
+        def target(v: torch.Tensor) -> torch.Tensor:
+            return batch.rewards + gamma * batch.not_done * v
+
+        raw = None if sh.env_raw is None else sh.env_raw.detach()
+        if self.finite:
+            assert sh.play_states is not None
+            tilt = None if raw is None else self.next_state_tilt(raw, batch.row)
+            values, v_first = [], None
+            for critic in critics:
+                v = self.state_values(critic, self.actor_target, sh.play_states)  # (N, S)
+                v_first = v if v_first is None else v_first
+                if not self.environment_on:
+                    p_bar = batch.row.unsqueeze(0).expand(n, *batch.row.shape)
+                elif self.exact:
+                    p_bar = self._exact_environment(v, batch.row)
+                else:
+                    assert tilt is not None
+                    p_bar = tilt
+                values.append((p_bar * v.unsqueeze(1)).sum(dim=-1))
+            y_nom = None
+            if nominal:
+                assert v_first is not None
+                v = (v_first if self._values_deterministic()
+                     else self.state_values(self.critic_target, self.actor_target, sh.play_states))
+                y_nom = target((batch.row.unsqueeze(0) * v.unsqueeze(1)).sum(dim=-1))
+            return [target(v) for v in values], y_nom
+        play, play_nom = sh.play_next, sh.play_nominal
+        assert play is not None and play_nom is not None
+        s_next = batch.next_state.unsqueeze(0).expand(n, *batch.next_state.shape)
+        if sh.env_shift is not None:
+            s_next = s_next + sh.env_shift.detach()
+        pert, _ = self.interaction_perturbation(s_next, play, batch.next_obs)
+        s_nom = batch.next_state if batch.nominal_next is None else batch.nominal_next
+        obs_nom = batch.next_obs if batch.nominal_next_obs is None else batch.nominal_next_obs
+        xs_nom = s_nom.unsqueeze(0).expand(n, *s_nom.shape)
+        if self.discrete:
+            assert play.logp is not None and play_nom.logp is not None
+            values = [self.discrete_value(c, s_next, play.logp, pert)[0] for c in critics]
+            y_nom = None
+            if nominal:
+                pert_nom, _ = self.interaction_perturbation(xs_nom, play_nom, obs_nom)
+                y_nom = target(self.discrete_value(self.critic_target, xs_nom, play_nom.logp, pert_nom)[0])
+            return [target(v) for v in values], y_nom
+        if not nominal:
+            return [target(self.q_values(c, s_next, pert)) for c in critics], None
+        pert_nom, _ = self.interaction_perturbation(xs_nom, play_nom, obs_nom)
+        b = batch.state.shape[0]
+        both = self.q_values(self.critic_target, torch.cat([s_next, xs_nom], dim=1), torch.cat([pert, pert_nom], dim=1))
+        values = [both[:, :b], *(self.q_values(c, s_next, pert) for c in critics[1:])]
+        return [target(v) for v in values], target(both[:, b:])
 
     # ------------------------------------------------------------------------------------------------------------
     # the update round (Alg. 1 lines 16–21)
@@ -359,8 +496,9 @@ class AREAC(MultiAgentLearner):
             ar = torch.arange(n, device=self.device).view(n, 1).expand(n, b)
             return self._joint_enc[ar, torch.zeros_like(idx), idx]
 
-    def _nature_losses(self, batch: TensorBatch) -> dict[str, float]:
-        """Eq. 18 (interaction) then Eq. 19 (environment): nature minimises agent i's robust value."""
+    def _nature_losses(self, batch: TensorBatch, shared: _Shared | None = None) -> dict[str, float]:
+        """Eq. 18 (interaction) then Eq. 19 (environment): nature minimises agent i's robust value. ``shared``: the
+        fused round's inputs computed once (None: everything computed here, the reference round)."""
         assert self.nature is not None
         nature = self.nature
         crit = self.adv_critic
@@ -399,11 +537,14 @@ class AREAC(MultiAgentLearner):
             return per
 
         def environment_loss() -> torch.Tensor:
-            raw = self.environment_raw(batch.state, batch.flat, self._conditioning(batch))
+            if shared is not None and shared.env_raw is not None:
+                raw = shared.env_raw
+            else:
+                raw = self.environment_raw(batch.state, batch.flat, self._conditioning(batch))
             crit.requires_grad_(False)
             try:
                 if self.finite:
-                    v = self.state_values(crit, self.actor_target)
+                    v = self.state_values(crit, self.actor_target, None if shared is None else shared.play_states)
                     p_bar = self.next_state_tilt(raw, batch.row)
                     per_row = (p_bar * v.unsqueeze(1)).sum(dim=-1)
                     if cfg.score_penalty > 0:
@@ -412,6 +553,12 @@ class AREAC(MultiAgentLearner):
                     per = per_row.mean(dim=1)
                     divergence = _categorical_kl(p_bar.detach().clamp_min(1e-45).log(),
                                                  batch.row.clamp_min(1e-45).log())
+                elif shared is not None and shared.env_shift is not None and shared.play_next is not None:
+                    shift = shared.env_shift
+                    assert shared.dyn_sigma is not None
+                    with torch.no_grad():
+                        divergence = gaussian_shift_kl(shift.detach(), shared.dyn_sigma)
+                    per = self._environment_value_loss(batch, crit, shift, shared.play_next, raw, out, shared)
                 else:
                     shift = self.state_shift(raw, batch.state, batch.flat)
                     assert self.dynamics is not None
@@ -454,6 +601,36 @@ class AREAC(MultiAgentLearner):
             self._step("environment", environment_loss().sum(), [members["environment"]])
         return out
 
+    def _environment_value_loss(self, batch: TensorBatch, crit: nn.Module, shift: torch.Tensor, play: NominalPlay,
+                                raw: torch.Tensor, out: dict[str, float], shared: _Shared) -> torch.Tensor:
+        """The fused round's Eq. 19 for continuous states (N,): the critic's robust value at the shifted next state
+        (``crit`` frozen by the caller), plus the physical head's score-function loss with its values only at each
+        nature's pushed transitions (continuous actions); ``play``: the target actors' play at the next states."""
+        s_next = batch.next_state.unsqueeze(0) + shift
+        if self.discrete:
+            assert play.logp is not None
+            log_q, _ = self.interaction_perturbation(s_next, play, batch.next_obs)
+            nxt = self.discrete_value(crit, s_next, play.logp, log_q.detach(), grad_x=True)[0]
+        else:
+            joint, _ = self.interaction_perturbation(s_next, play, batch.next_obs)
+            nxt = self.q_values(crit, s_next, joint)
+        per = (batch.not_done * nxt).mean(dim=1)
+        if self.spec.noise_dim > 0:  # the physical head, trained where it acts (Eq. 19)
+            plays = {id(batch.next_obs): shared.play_next}
+            if batch.nominal_next_obs is not None:
+                plays[id(batch.nominal_next_obs)] = shared.play_nominal
+            rows = None
+            if not self.discrete:
+                def rows(s: torch.Tensor, o: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+                    p = plays.get(id(o))
+                    return self.value_at_rows(crit, s, o, idx, self.nominal_play(self.actor_target, o) if p is None
+                                              else p)
+            push, stats = self.physical_push_loss(raw, batch, lambda x, o: self.value_at(crit, x, o, plays.get(id(o))),
+                                                  value_rows=rows)
+            per = per + push
+            out.update(stats)
+        return per
+
     def set_divergences(self, batch: TensorBatch) -> dict[str, float]:
         """How far nature's current perturbations at the batch are from their centres, with the radii: the
         in-set guarantee made visible (``sets/*``)."""
@@ -495,6 +672,34 @@ class AREAC(MultiAgentLearner):
             self._sigma_cache = None
 
     def _round(self, batch: TensorBatch) -> dict[str, float]:
+        cfg = self.config
+        assert isinstance(cfg, AREACConfig)
+        return self._round_fused(batch) if cfg.update_impl == "fused" else self._round_reference(batch)
+
+    def _round_fused(self, batch: TensorBatch) -> dict[str, float]:
+        """Alg. 1 lines 16–21 as :meth:`_round_reference` computes them, with what several losses share computed
+        once (:class:`_Shared`; ``AREACConfig.update_impl``)."""
+        sh = self._shared_inputs(batch)
+        ys, y_nom = self._fused_targets(batch, sh)
+        metrics = self.critic_step("critic", self.critic, ys[0], batch)
+        if self.adv_critic is not self.critic:
+            metrics |= self.critic_step("adv_critic", self.adv_critic, ys[1], batch)
+        if self.nominal_critic is not None:
+            assert y_nom is not None
+            metrics |= self.critic_step("nominal_critic", self.nominal_critic, y_nom, batch)
+        joint = self._others_against_nature(batch)
+        if self.discrete:
+            metrics |= self.discrete_actor_step(batch, joint)
+        else:
+            metrics |= self.continuous_actor_step(batch, joint)
+        if self.nature is not None:
+            metrics |= self._nature_losses(batch, sh)
+        metrics |= self.model_step(batch)
+        return metrics
+
+    def _round_reference(self, batch: TensorBatch) -> dict[str, float]:
+        """Alg. 1 lines 16–21 (the round as first written): the targets, the critics' steps, the actor's step,
+        nature's steps, the models' steps."""
         separate = self.adv_critic is not self.critic
         targets = [self.critic_target, self.adv_critic_target] if separate else [self.critic_target]
         ys = self.robust_targets(batch, targets, self.actor_target)

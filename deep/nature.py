@@ -113,6 +113,28 @@ class NaturePerturbations(JointLayout):
         delta = gaussian_ball_shift(raw, self.interaction_sigma(obs), self.rho_int, self._oth_valid_c.unsqueeze(1))
         return self.shift_others(joint, delta), delta
 
+    def interaction_perturbation_rows(
+        self, x: torch.Tensor, play: NominalPlay, obs: torch.Tensor, idx: torch.Tensor
+    ) -> torch.Tensor:
+        """Continuous: :meth:`interaction_perturbation`'s shifted joint for agent i at its own rows only.
+
+        ``play`` and ``obs`` (N, M, obs_max) are those of M transitions; idx (N, c) long picks for agent i the c
+        transitions idx[i] of them, and x (N, c, S) holds their states. Returns the joint (N, c, F) that
+        :meth:`interaction_perturbation` at the full (N, M) returns at [i, idx[i, j]] (the computation is row by
+        row, so the rows not asked for are simply not computed; tested against the full call). σ comes from
+        :meth:`interaction_sigma` at the full ``obs`` (cached within an update round)."""
+        if self.discrete:
+            raise ValueError("interaction_perturbation_rows: continuous actions only")
+        n, c = idx.shape
+        a_nom = play.flat[idx]  # (N, c, F)
+        if not self.interaction_on:
+            return a_nom
+        assert self.nature is not None and self.rho_int is not None
+        raw = self.nature.interaction(x, a_nom)
+        sigma = self.interaction_sigma(obs).gather(1, idx.unsqueeze(-1).expand(n, c, self.D_oth))
+        delta = gaussian_ball_shift(raw, sigma, self.rho_int, self._oth_valid_c.unsqueeze(1))
+        return self.shift_others(a_nom, delta)
+
     def interaction_entropy_of(self, logp: torch.Tensor) -> torch.Tensor:
         """Eq. 27 for agent i's others under the factorised policy log π (N, M, A_max): (N, M)."""
         k = self.config.entropy_samples if isinstance(self.config, RobustConfig) else 16
@@ -177,7 +199,12 @@ class NaturePerturbations(JointLayout):
         return cfg.push_std if isinstance(cfg, RobustConfig) else 0.5
 
     def physical_push_loss(
-        self, raw: torch.Tensor, batch: TensorBatch, value: Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+        self,
+        raw: torch.Tensor,
+        batch: TensorBatch,
+        value: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
+        *,
+        value_rows: Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor] | None = None,
     ) -> tuple[torch.Tensor, dict[str, float]]:
         r"""Eq. 19's score-function (REINFORCE) loss of the physical head, per agent (N,).
 
@@ -192,13 +219,19 @@ class NaturePerturbations(JointLayout):
         the unpushed next state is the baseline (it does not depend on u), ρ_t = N(u; μ_now)/N(u; μ_then) the
         importance ratio of a replayed sample, truncated at ``ratio_clip``. ``value(states (N, B, S), obs
         (N, B, obs_max))`` is agent i's value V̲_i (N, B), evaluated without gradient. raw (N, B, env_dim).
+
+        ``value_rows(states (B, S), obs (N, B, obs_max), idx (N, c))``, when given, replaces ``value``: agent i's
+        value V̲_i at the transitions idx[i] only (N, c). Only the transitions in B_i enter L_i, so it is asked for
+        exactly those (each agent's pushed transitions first, padded to the largest count): the same loss with
+        1/N of the value evaluations (the fused update round, :class:`deep.are_ac.AREACConfig`'s ``update_impl``).
         """
         n = self.n
         zero = raw.sum(dim=(1, 2)) * 0.0
         if (self.finite or self.spec.noise_dim == 0 or batch.push is None or batch.push_agent is None
                 or batch.push_mean is None):
             return zero, {}
-        mine = (batch.push_agent.unsqueeze(0) == torch.arange(n, device=raw.device).unsqueeze(1)).to(raw.dtype)
+        mine_b = batch.push_agent.unsqueeze(0) == torch.arange(n, device=raw.device).unsqueeze(1)  # (N, B)
+        mine = mine_b.to(raw.dtype)
         count = mine.sum(dim=1)
         if float(count.sum()) == 0:
             return zero, {}
@@ -206,14 +239,23 @@ class NaturePerturbations(JointLayout):
         mean = self.push_mean_of(raw)
         u = batch.push.unsqueeze(0)
         logp = -((u - mean) ** 2).sum(dim=-1) / (2.0 * var)
+        nominal_state = batch.next_state if batch.nominal_next is None else batch.nominal_next
+        nominal_obs = batch.next_obs if batch.nominal_next_obs is None else batch.nominal_next_obs
         with torch.no_grad():
             logp_then = -((u - batch.push_mean.unsqueeze(0)) ** 2).sum(dim=-1) / (2.0 * var)
             ratio = torch.exp(logp.detach() - logp_then).clamp(max=self.config.ratio_clip)
-            pushed = value(batch.next_state.unsqueeze(0).expand(n, *batch.next_state.shape), batch.next_obs)
-            nominal_state = batch.next_state if batch.nominal_next is None else batch.nominal_next
-            nominal_obs = batch.next_obs if batch.nominal_next_obs is None else batch.nominal_next_obs
-            base = value(nominal_state.unsqueeze(0).expand(n, *nominal_state.shape), nominal_obs)
-            adv = (pushed - base) * batch.not_done
+            if value_rows is None:
+                pushed = value(batch.next_state.unsqueeze(0).expand(n, *batch.next_state.shape), batch.next_obs)
+                base = value(nominal_state.unsqueeze(0).expand(n, *nominal_state.shape), nominal_obs)
+                adv = (pushed - base) * batch.not_done
+            else:
+                # agent i's pushed transitions first (stable: in batch order), cut at the largest count
+                c = int(count.max())
+                idx = torch.argsort((~mine_b).to(torch.int8), dim=1, stable=True)[:, :c]  # (N, c)
+                rows = ((value_rows(batch.next_state, batch.next_obs, idx)
+                         - value_rows(nominal_state, nominal_obs, idx)) * batch.not_done[idx])
+                rows = torch.where(mine_b.gather(1, idx), rows, torch.zeros_like(rows))
+                adv = torch.zeros_like(mine).scatter(1, idx, rows)  # zero off B_i, as mine makes it below
         per = (mine * ratio * logp * adv).sum(dim=1) / count.clamp_min(1.0)
         stats = {"charts/push_advantage": float((mine * adv).sum() / count.sum().clamp_min(1.0))}
         return per, stats
