@@ -47,8 +47,8 @@ do (:mod:`are_ref.operators`; the family's :attr:`~are_ref.sets.SetFamily.pertur
 ``"uniform"``), so the uniform profile is an ARE (method ``"uniform"``); for ``kl`` (``"pure"``) best responses
 are pure and the best-response sets need not be convex (an ARE may not exist), so ``"best_response_dynamics"``
 iterates pure best responses round-robin and reports a cycle as non-convergence; ``"pure_search"``
-(:mod:`tabular.pure_search`, what ``auto`` picks) runs the same dynamics from the uniform profile and then from
-seeded random pure profiles with shuffled update orders.
+(:mod:`tabular.pure_search`, what ``auto`` picks) decides whether a pure ARE exists by a certified enumeration
+(:mod:`tabular.pure_enumeration`; a randomised search on larger games) and says so in ``existence``.
 
 ``"tracing"`` (N ≥ 2, rectangular or pooled, perturb_own off; :mod:`tabular.tracing`): the smoothed tracing
 homotopy, both the agents (logit) and nature (entropy-smoothed answer on its set) smoothed at τ, followed down by
