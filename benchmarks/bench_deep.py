@@ -20,8 +20,9 @@ both under the "mid" noise of training) and each algorithm, with the paper's net
 - with ``--loop``, **loop CPU steps/s**, **loop update ms** and **batched speed-up**: the same learner with
   per-agent-loop networks instead of stacked weights, and the ratio loop / batched of the update time.
 
-Prints a Markdown table and, per environment, the two target ratios. ``--quick`` shortens the measurement (seconds
-per row); numbers are noisy on a shared machine, which is why only ratios within one process are reported as the
+Prints a Markdown table and, per environment, the two target ratios. ``--quick`` shortens the measurement (a
+100-step warm-up with ``learning_starts`` lowered to it — the update rounds cost the same, their batch is full — and 3
+blocks unless ``--rounds``); numbers are noisy on a shared machine, which is why only ratios within one process are reported as the
 result. ``--json FILE`` also writes the CPU steps/s of every (env, algo) for ``are-ref sweep --estimate``
 (``benchmarks/bench_deep.json`` is the file it reads by default; :func:`deep.sweep.estimate.write_throughput`), with
 the machine (host, processor, cores, load) in its ``how``.
@@ -132,11 +133,13 @@ class _Runner:
 
 
 def run(envs: Sequence[str], algos: Sequence[str], *, quick: bool, references: Sequence[str] = ("are_ac",),
-        loop: bool = False, record: dict[str, dict[str, float]] | None = None) -> str:
+        loop: bool = False, rounds: int | None = None, record: dict[str, dict[str, float]] | None = None) -> str:
     """Measure and return the Markdown table and the target ratios. All learners of an environment are timed in
     interleaved blocks of 100 steps (two update rounds each), and each reports its best block: a fair comparison
-    under a varying load. ``references``: the algorithms also measured with the reference update round."""
-    rounds, warmup = (3, 100) if quick else (10, 1100)
+    under a varying load. ``references``: the algorithms also measured with the reference update round;
+    ``rounds``: the number of blocks (default 3 with ``quick``, else 10)."""
+    default_rounds, warmup = (3, 100) if quick else (10, 1100)
+    rounds = default_rounds if rounds is None else rounds
     block = 100
     loop_head = " loop CPU steps/s | loop update ms | batched speed-up (update) |" if loop else ""
     lines = [
@@ -210,9 +213,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="comma-separated ARE-AC variants also measured with the reference update round "
                              "(default: are_ac; '' for none)")
     parser.add_argument("--loop", action="store_true", help="also measure per-agent-loop networks")
+    parser.add_argument("--rounds", type=int, help="timed blocks per learner (default: 3 with --quick, else 10)")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (default: 1)")
     parser.add_argument("--json", help="also write the CPU steps/s per (env, algo) for are-ref sweep --estimate")
     args = parser.parse_args(argv)
+    if args.rounds is not None and args.rounds < 1:
+        parser.error(f"--rounds must be >= 1, got {args.rounds}")
     algos = [a.strip() for a in args.algos.split(",") if a.strip()]
     references = [a.strip() for a in args.reference.split(",") if a.strip()]
     unknown = [a for a in algos + references if a not in ALGORITHMS]
@@ -229,7 +235,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     np.random.seed(0)  # noqa: NPY002 — nothing here draws from it; fixed for completeness
     record: dict[str, dict[str, float]] = {}
     print(run([e.strip() for e in args.envs.split(",") if e.strip()], algos, quick=args.quick,
-              references=references, loop=args.loop, record=record))
+              references=references, loop=args.loop, rounds=args.rounds, record=record))
     where = machine()
     print(f"\nmeasured on {where}")
     if args.json:

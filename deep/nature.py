@@ -21,7 +21,7 @@ import torch
 
 from deep.adversary import NatureNets, gaussian_ball_shift, kl_ball_tilt, torch_family
 from deep.config import LearnerConfig, RobustConfig
-from deep.dynamics import BehaviourModel, GaussianDynamics
+from deep.dynamics import BehaviourModel, GaussianDynamics, bounded_logvar
 from deep.entropy_estimates import joint_entropy_mc, sample_log_probs
 from deep.envs.base import EnvSpec
 from deep.layout import JointLayout
@@ -58,11 +58,49 @@ class NaturePerturbations(JointLayout):
         return self.nature is not None and self.nature.env_dim > 0 and self.rho_env is not None
 
     def interaction_sigma(self, obs: torch.Tensor) -> torch.Tensor:
-        """Continuous: σ of the others' Gaussian policies for agent i's ball, (N, M, D_oth), action units."""
+        """Continuous: σ of the others' Gaussian policies for agent i's ball, (N, M, D_oth), action units.
+
+        The computation of :meth:`_interaction_sigma_reference` (the definition) in fewer operations: only the
+        behaviour model's log-variance heads, and one gather from the agents' (N, act_max) layout straight to each
+        agent's others' dimensions, σ = 1 on padding; equal entry for entry (tested). Cached per observation tensor
+        within an update round."""
         cfg = self.config
         assert isinstance(cfg, RobustConfig)
         if self._sigma_cache is not None and id(obs) in self._sigma_cache:
             return self._sigma_cache[id(obs)]
+        if cfg.interaction_sigma is not None or self.behaviour is None:
+            out = self._interaction_sigma_reference(obs)
+        else:
+            n, m = obs.shape[:2]
+            beh = self.behaviour
+            with torch.no_grad():
+                raw = beh.net(obs).gather(2, beh.var_idx.unsqueeze(1).expand(n, m, beh.act_max))
+                std = torch.exp(0.5 * bounded_logvar(raw, beh.logvar_min, beh.logvar_max)).clamp(
+                    cfg.sigma_min * self.half_range, cfg.sigma_max * self.half_range)
+                per_copy = torch.cat([std.transpose(0, 1).reshape(m, n * self.act_max),
+                                      torch.ones(m, 1, device=std.device, dtype=std.dtype)], dim=1)
+                out = per_copy[:, self._sigma_source()].transpose(0, 1)
+        if self._sigma_cache is not None:
+            self._sigma_cache[id(obs)] = out
+        return out
+
+    def _sigma_source(self) -> torch.Tensor:
+        """(N, D_oth) indices into the agents' (N · act_max) layout plus one slot of ones: agent i's others'
+        dimensions, padding on the ones (what :meth:`to_flat` then :meth:`others_gather` pick)."""
+        src = getattr(self, "_sigma_src", None)
+        if src is None or src.device != self._oth_pos.device:
+            pad = torch.full((1,), self.n * self.act_max, dtype=torch.long, device=self._oth_pos.device)
+            src = torch.cat([self._flat_idx.to(pad.device), pad])[self._oth_pos]
+            src = torch.where(self._oth_valid_c, src, pad)
+            self._sigma_src = src
+        return src
+
+    def _interaction_sigma_reference(self, obs: torch.Tensor) -> torch.Tensor:
+        """The definition of :meth:`interaction_sigma` (uncached): a fixed σ (``RobustConfig.interaction_sigma``)
+        or the behaviour model's standard deviations clamped to [sigma_min, sigma_max] (half-range units), in
+        agent i's others' dimensions (σ = 1 on padding)."""
+        cfg = self.config
+        assert isinstance(cfg, RobustConfig)
         m = obs.shape[1]
         if cfg.interaction_sigma is not None or self.behaviour is None:
             s = cfg.interaction_sigma if cfg.interaction_sigma is not None else cfg.sigma_max
@@ -72,10 +110,7 @@ class NaturePerturbations(JointLayout):
                 _, logvar = self.behaviour.gaussian(obs)
             std = torch.exp(0.5 * logvar).clamp(cfg.sigma_min * self.half_range, cfg.sigma_max * self.half_range)
             sig = self.to_flat(std.transpose(0, 1))
-        out = self.others_gather(sig) + (~self._oth_valid_c).unsqueeze(1).to(sig.dtype)  # padding: σ = 1
-        if self._sigma_cache is not None:
-            self._sigma_cache[id(obs)] = out
-        return out
+        return self.others_gather(sig) + (~self._oth_valid_c).unsqueeze(1).to(sig.dtype)  # padding: σ = 1
 
     def interaction_perturbation(
         self, x: torch.Tensor, play: NominalPlay, obs: torch.Tensor

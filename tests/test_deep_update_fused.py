@@ -148,3 +148,18 @@ def test_update_impl_is_validated() -> None:
     assert AREACConfig().update_impl == "fused"
     with pytest.raises(ValueError, match="update_impl"):
         AREACConfig(update_impl="fast")
+
+
+@pytest.mark.parametrize("env_name", ["simple_spread", "halfcheetah_2x3"])
+def test_interaction_sigma_equals_its_definition(env_name: str) -> None:
+    """:meth:`interaction_sigma`'s gather from the behaviour model's log-variance heads equals the definition
+    (behaviour model's Gaussian, clamp, to_flat, others_gather, σ = 1 on padding) entry for entry, at one
+    observation (acting) and at a batch, after the behaviour model has been fitted a little."""
+    learner = _filled(env_name, False, "are_ac", {"sigma_min": 0.05, "sigma_max": 0.3})
+    for _ in range(2):
+        learner.update()
+    batch = learner.tensor_batch(learner.buffer.sample(int(TINY["batch_size"]), np.random.default_rng(1)))
+    for obs in (batch.obs, batch.obs[:, :1], batch.next_obs * 3.0):
+        assert torch.equal(learner.interaction_sigma(obs), learner._interaction_sigma_reference(obs))
+    fixed = _filled(env_name, False, "are_ac", {"interaction_sigma": 0.2})
+    assert torch.equal(fixed.interaction_sigma(batch.obs), fixed._interaction_sigma_reference(batch.obs))
