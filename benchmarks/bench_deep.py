@@ -22,10 +22,10 @@ both under the "mid" noise of training) and each algorithm, with the paper's net
 
 Prints a Markdown table and, per environment, the two target ratios. ``--quick`` shortens the measurement (a
 100-step warm-up with ``learning_starts`` lowered to it — the update rounds cost the same, their batch is full — and 3
-blocks unless ``--rounds``); numbers are noisy on a shared machine, which is why only ratios within one process are reported as the
-result. ``--json FILE`` also writes the CPU steps/s of every (env, algo) for ``are-ref sweep --estimate``
-(``benchmarks/bench_deep.json`` is the file it reads by default; :func:`deep.sweep.estimate.write_throughput`), with
-the machine (host, processor, cores, load) in its ``how``.
+blocks unless ``--rounds``); numbers are noisy on a shared machine, which is why only ratios within one process are
+reported as the result. ``--json FILE`` also writes the CPU steps/s of every (env, algo) for
+``are-ref sweep --estimate`` (``benchmarks/bench_deep.json`` is the file it reads by default;
+:func:`deep.sweep.estimate.write_throughput`), with the machine (host, processor, cores, load) in its ``how``.
 """
 
 from __future__ import annotations
