@@ -80,8 +80,13 @@ def coloured_jacobian(F: Callable[[Array], Array], z: Array, Fz: Array, pat: Pat
 
 
 def newton(F: Callable[[Array], Array], jac: Callable[[Array, Array], Array], z0: Array, max_iter: int,
-            ftol: float, deadline: float) -> tuple[Array, bool, int]:
-    """Newton's method with Broyden updates between Jacobians and backtracking on ‖F‖₂."""
+            ftol: float, deadline: float, rcond: float | None = None) -> tuple[Array, bool, int]:
+    """Newton's method with Broyden updates between Jacobians and backtracking on ‖F‖₂.
+
+    ``rcond`` given: every step is the minimum-norm least-squares solution of J s = −F with singular values below
+    rcond · σ_max cut (Gauss–Newton on a truncated SVD): where the solution set is not isolated (an unknown no
+    equation sees, e.g. a mix that nature's vertex answer ignores), the plain solve's step runs off along the null
+    direction and the line search fails; the truncated step stays put there and converges on the rest."""
     z = z0.copy()
     Fz = F(z)
     J: Array | None = None
@@ -100,7 +105,7 @@ def newton(F: Callable[[Array], Array], jac: Callable[[Array, Array], Array], z0
             if not np.all(np.isfinite(J)):
                 return z, False, its
         try:
-            step = np.linalg.solve(J, -Fz)
+            step = np.linalg.solve(J, -Fz) if rcond is None else np.linalg.lstsq(J, -Fz, rcond=rcond)[0]
             if not np.all(np.isfinite(step)):
                 raise np.linalg.LinAlgError("non-finite step")
         except np.linalg.LinAlgError:

@@ -64,6 +64,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -84,8 +85,13 @@ IntArray = NDArray[np.intp]
 _TAU_START = 10.0
 _TAU_TIGHTEN = 0.3
 _TAU_END = 1e-9
-_THRESHOLDS = (1e-3, 3e-2, 0.2)
+_THRESHOLDS = (1e-6, 1e-3, 3e-2, 0.2)
+_RCOND = 1e-9  # the exact systems' Newton steps: minimum-norm least squares (non-isolated solutions)
 _REPAIRS = 4  # active-set pivots per tightening
+_FLIPS = 1  # configurations at most this many flips from a read-off one are tried where Newton fails
+_ATTEMPTS = 16  # exact systems solved per tightening
+_TAU_FLIPS = 1e-2  # the flip search runs on path points below this τ only
+_NEAR = 0.5  # a tightened point whose violations are below _NEAR · tol (1 − γ) is certified as it is
 _CORRECTOR_TOL = 1e-9
 _TAU_DIRECT = 1e-6  # path points below this τ (one per decade) are also certified as they are
 
@@ -426,11 +432,14 @@ class _Exact:
         J, _ = coloured_jacobian(self.F, z, Fz, self.pattern, h)
         return J
 
-    def check(self, z: Array) -> tuple[list[Array], bool, list[NDArray[np.bool_]], list[NDArray[np.bool_] | None]]:
+    def check(self, z: Array) -> tuple[list[Array], bool, list[NDArray[np.bool_]], list[NDArray[np.bool_] | None],
+                                      float]:
         """Whether z is a stage saddle point at every (i, s) (see the module docstring), the policy at z, and the
         supports and faces repaired where it is not (one pivot per offending (i, s), as in an active-set method:
         a negative weight leaves its support, the best improving action or the cheapest outside column joins, a
-        face whose mix leaves the ball becomes binding)."""
+        face whose mix leaves the ball becomes binding), and the largest violation in value units (an improving
+        action's gain, a cheaper column's saving, a negative weight times sc; inf where a face's mix leaves the
+        ball)."""
         m = self.m
         raw, Ms, _, qs, gs = self.parts(z)
         pol = [np.clip(p, 0.0, None) / np.clip(p, 0.0, None).sum(axis=1, keepdims=True) for p in raw]
@@ -438,6 +447,7 @@ class _Exact:
         sup = [np.zeros((m.S, a), dtype=bool) for a in m.counts]
         faces: list[NDArray[np.bool_] | None] = []
         ok = True
+        worst = 0.0
         for i in range(m.N):
             for s in range(m.S):
                 sup[i][s, self.sup[i][s]] = True
@@ -457,12 +467,14 @@ class _Exact:
                 x = raw[i][s]
                 if np.any(x < -1e-10):
                     ok = False
+                    worst = max(worst, -float(np.min(x)) * m.sc)
                     if sup[i][s].sum() > 1:
                         sup[i][s, int(np.argmin(x))] = False
                     continue
                 gain = np.where(sup[i][s], -np.inf, g[s] - v[s])
                 if np.max(gain) > atol:
                     ok = False
+                    worst = max(worst, float(np.max(gain)))
                     sup[i][s, int(np.argmax(gain))] = True
                 f = self.face[i][s]
                 fc = faces[i]
@@ -471,6 +483,7 @@ class _Exact:
                 q = qs[i][s]
                 if np.any(q < -1e-10):
                     ok = False
+                    worst = max(worst, -float(np.min(q)) * m.sc)
                     if fc[s].sum() > 1:
                         fc[s, int(np.argmin(np.where(fc[s], q, np.inf)))] = False
                     continue
@@ -478,14 +491,16 @@ class _Exact:
                 assert m.rho_int is not None
                 if not bool(in_set(qc, nu[s], m.rho_int, m.spec.family, atol=1e-9)):
                     ok = False
+                    worst = math.inf
                     fc[s] = False  # the face's mix leaves the ball: nature's constraint binds here
                     continue
                 mb = m.base(nu[s:s + 1])[0] > 0
                 cheaper = np.where(mb & ~fc[s], c[s] - float(c[s] @ qc), np.inf)
                 if np.min(cheaper) < -atol:
                     ok = False
+                    worst = max(worst, -float(np.min(cheaper)))
                     fc[s, int(np.argmin(cheaper))] = True
-        return pol, ok, sup, faces
+        return pol, ok, sup, faces, worst
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -517,44 +532,121 @@ class _Search:
         return ok
 
 
+def _faces(model: TracingModel, sm: _Smoothed, z: Array, tau: float, supports: list[NDArray[np.bool_]],
+           qs0: list[Array], thr: float) -> list[NDArray[np.bool_] | None]:
+    """Nature's slack faces for the exact system on ``supports``: nature's regime is classified by the exact problem
+    at the *snapped* profile (off-support weights set to 0), not by the path's multiplier. Under ``kl`` the ball
+    around ν is discontinuous at the simplex's boundary: a weight e^{−Δ/τ} on the path is in the base's support
+    and makes nature's constraint bind there (the tilt toward that column), while at the snapped ν the ball holds
+    the cheapest vertex and nature is slack (its answer a vertex or a face mix, which the exact system needs as
+    its own unknowns). The face is read off q_τ (weights ≥ thr · max) on the snapped base's support, with the
+    exact argmin always in it."""
+    if model.rho_int is None:
+        return [None] * model.N
+    pol = [np.where(sp, p, 0.0) for sp, p in zip(supports, sm.policy(z, tau), strict=True)]
+    pol = [p / p.sum(axis=1, keepdims=True) for p in pol]
+    V = z[sm.V_idx] * model.sc
+    cs, nus = [], []
+    for i in range(model.N):
+        lam = lam_of(z[sm.lam_idx[i]], model.sc) if model.pooled else None
+        M, _ = model.stage_matrix(i, V[i], lam)
+        cs.append(np.einsum("sab,sa->sb", M, pol[i]))
+        nus.append(model.views[i].joint_other(pol))
+    exact = model.nature_many(cs, nus, 0.0, "classify")
+    faces: list[NDArray[np.bool_] | None] = []
+    for i in range(model.N):
+        slack = exact[i][2] <= 0.0
+        mb = model.base(nus[i]) > 0
+        q = np.where(mb, qs0[i], 0.0)
+        face = (q >= thr * q.max(axis=1, keepdims=True)) & mb
+        face |= exact[i][0] >= 0.5 * exact[i][0].max(axis=1, keepdims=True)  # the exact argmin (face)
+        faces.append(face & slack[:, None])
+    return faces
+
+
+def _neighbours(pol: list[Array], qs: list[Array], supports: list[NDArray[np.bool_]],
+                faces: list[NDArray[np.bool_] | None]) -> list[tuple[list[NDArray[np.bool_]],
+                                                                 list[NDArray[np.bool_] | None]]]:
+    """The configurations one flip away from (supports, faces), most plausible first: at one (i, s), the support's
+    lightest action leaves (a weight the path drives to 0 only slowly, e.g. where nature exploits an opponent's
+    vanishing weight under ``kl``), or the heaviest action outside joins; or the lightest column of a slack face
+    leaves. Ordered by the weight of the flipped entry (small weights leaving, large weights joining first)."""
+    out: list[tuple[float, list[NDArray[np.bool_]], list[NDArray[np.bool_] | None]]] = []
+    for i, (p, sp) in enumerate(zip(pol, supports, strict=True)):
+        for st in range(p.shape[0]):
+            on = np.flatnonzero(sp[st])
+            if on.size > 1:
+                a = int(on[np.argmin(p[st, on])])
+                new = [x.copy() for x in supports]
+                new[i][st, a] = False
+                out.append((float(p[st, a] / p[st].max()), new, faces))
+            off = np.flatnonzero(~sp[st])
+            if off.size:
+                a = int(off[np.argmax(p[st, off])])
+                new = [x.copy() for x in supports]
+                new[i][st, a] = True
+                out.append((1.0 - float(p[st, a] / p[st].max()), new, faces))
+    for i, f in enumerate(faces):
+        if f is None:
+            continue
+        for st in range(f.shape[0]):
+            on = np.flatnonzero(f[st])
+            if on.size > 1:
+                b = int(on[np.argmin(qs[i][st, on])])
+                newf = list(faces)
+                fi = f.copy()
+                fi[st, b] = False
+                newf[i] = fi
+                out.append((float(qs[i][st, b] / qs[i][st].max()), supports, newf))
+    out.sort(key=lambda t: t[0])
+    return [(a, b) for _, a, b in out]
+
+
 def _tighten(model: TracingModel, sm: _Smoothed, w: Array, search: _Search) -> bool:
     """Read supports and nature's faces off the path point w; solve the exact conditions, repairing supports and
-    faces a few times where the solution is not a saddle point; certify the first that is."""
+    faces where the solution is not a saddle point, and trying the configurations one flip away where Newton's
+    method finds no solution on the read-off one (a bounded local search over supports and faces, the
+    support-enumeration endgame restricted to the path point's neighbourhood); certify the first valid one."""
     tau = math.exp(float(w[-1]))
     z = w[:-1]
-    pol0, _, _, qs0, _, lams, _ = sm.parts(z, tau)
+    pol0, _, _, qs0, _, _, _ = sm.parts(z, tau)
     V0 = z[sm.V_idx]
     lam0 = z[sm.lam_idx] if model.pooled else None
+    Start = tuple[list[Array], list[Array], Array, Array | None]
+    Item = tuple[list[NDArray[np.bool_]], list[NDArray[np.bool_] | None], Start, int, int]
+    queue: deque[Item] = deque()
     for thr in _THRESHOLDS:
         supports = [p >= thr * p.max(axis=1, keepdims=True) for p in pol0]
-        faces: list[NDArray[np.bool_] | None] = []
-        for i in range(model.N):
-            if model.rho_int is None:
-                faces.append(None)
-                continue
-            slack = lams[i] <= 0.0
-            faces.append((qs0[i] >= thr * qs0[i].max(axis=1, keepdims=True)) & slack[:, None])
-        pol, qs, V, lam = pol0, qs0, V0, lam0
-        for _ in range(_REPAIRS + 1):
-            key = b"".join(sp.tobytes() for sp in supports) + b"|" + b"".join(
-                b"-" if f is None else f.tobytes() for f in faces)
-            if key in search.tried:
-                break
-            search.tried.add(key)
-            ex = _Exact(model, supports, faces)
-            zt, ok, its = newton(ex.F, ex.jac, ex.pack(pol, qs, V, lam), 15, 1e-13, search.deadline)
-            search.iterations += its
-            if not ok:
-                break
-            tight, valid, supports, faces = ex.check(zt)
+        queue.append((supports, _faces(model, sm, z, tau, supports, qs0, thr), (pol0, qs0, V0, lam0), 0, 0))
+    attempts = 0
+    while queue and attempts < _ATTEMPTS:
+        supports, faces, (pol, qs, V, lam), repairs, flips = queue.popleft()
+        key = b"".join(sp.tobytes() for sp in supports) + b"|" + b"".join(
+            b"-" if f is None else f.tobytes() for f in faces)
+        if key in search.tried:
+            continue
+        search.tried.add(key)
+        attempts += 1
+        ex = _Exact(model, supports, faces)
+        zt, ok, its = newton(ex.F, ex.jac, ex.pack(pol, qs, V, lam), 15, 1e-13, search.deadline, rcond=_RCOND)
+        search.iterations += its
+        if not ok:
+            if flips < _FLIPS and tau <= _TAU_FLIPS:
+                queue.extend((sp, fc, (pol0, qs0, V0, lam0), 0, flips + 1)
+                             for sp, fc in _neighbours(pol0, qs0, supports, faces))
+            continue
+        tight, valid, rep_sup, rep_faces, worst = ex.check(zt)
+        if valid or worst <= _NEAR * search.tol * (1.0 - model.gamma):
+            # a saddle point, or one up to violations the certificate's tolerance absorbs (e_i ≤ gain / (1 − γ))
+            if search.offer(tight):
+                return True
             if valid:
-                if search.offer(tight):
-                    return True
-                break
-            # start the repaired system from this solution
-            _, _, _, qs, _ = ex.parts(zt)
-            pol, V = tight, zt[ex.V_idx]
-            lam = zt[ex.lam_idx] if model.pooled else None
+                continue
+        if repairs < _REPAIRS:
+            # the repaired system, started from this solution, before anything else
+            _, _, _, qt, _ = ex.parts(zt)
+            queue.appendleft((rep_sup, rep_faces, (tight, qt, zt[ex.V_idx], zt[ex.lam_idx] if model.pooled else None),
+                              repairs + 1, flips))
     return False
 
 
