@@ -132,14 +132,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--per-cell", type=int, default=25)
     ap.add_argument("--nominal", type=int, default=10, help="games compared with sgamesolver (0: none)")
     ap.add_argument("--sequential", type=int, default=6, help="sequential cases per family (0: none)")
-    ap.add_argument("--cells", default="all", help="comma list of family/structure/own, e.g. kl/pooled/off")
+    ap.add_argument("--cells", default="all",
+                    help="comma list of family/structure/own, e.g. kl/pooled/off (the same games as in the full run)")
     ap.add_argument("--json", default=None, help="write every outcome here")
     args = ap.parse_args(argv)
     cells = [(f, s, o) for f in ("kl", "entropy") for s in ("rectangular", "pooled") for o in (False, True)]
+    cases = draw_cases(args.per_cell, cells)  # drawn for every cell, then filtered: a subset replays the same games
     if args.cells != "all":
         wanted = {tuple(c.split("/")) for c in args.cells.split(",")}
         cells = [c for c in cells if (c[0], c[1], "on" if c[2] else "off") in wanted]
-    cases = draw_cases(args.per_cell, cells)
+        cases = [c for c in cases if (c.family, c.structure, c.perturb_own) in cells]
     outcomes: list[Outcome] = []
     for k, case in enumerate(cases):
         out = run_case(case)
