@@ -523,6 +523,7 @@ class _Search:
         self.tried: set[bytes] = set()
         self.iterations = 0
         self.certificates = 0
+        self.flip_tau = _TAU_FLIPS
 
     def offer(self, policy: list[Array]) -> bool:
         cert, ok = _certify(self.game, self.spec, policy, self.tol)
@@ -611,7 +612,12 @@ def _tighten(model: TracingModel, sm: _Smoothed, w: Array, search: _Search) -> b
     z = w[:-1]
     pol0, _, _, qs0, _, _, _ = sm.parts(z, tau)
     V0 = z[sm.V_idx]
-    lam0 = z[sm.lam_idx] if model.pooled else None
+    lam0 = None
+    if model.pooled:
+        # the path's environment rows sit at temperature λ + τ sc; where the budget binds, the exact system's λ
+        # starts at that temperature (λ alone under-prices the budget at τ ≈ λ / sc: the rows would overspend it)
+        theta = z[sm.lam_idx]
+        lam0 = np.where(theta > 0.0, np.log1p(lam_of(theta, model.sc) / model.sc + tau), theta)
     Start = tuple[list[Array], list[Array], Array, Array | None]
     Item = tuple[list[NDArray[np.bool_]], list[NDArray[np.bool_] | None], Start, int, int]
     queue: deque[Item] = deque()
@@ -619,6 +625,7 @@ def _tighten(model: TracingModel, sm: _Smoothed, w: Array, search: _Search) -> b
         supports = [p >= thr * p.max(axis=1, keepdims=True) for p in pol0]
         queue.append((supports, _faces(model, sm, z, tau, supports, qs0, thr), (pol0, qs0, V0, lam0), 0, 0))
     attempts = 0
+    flip_tau = search.flip_tau
     while queue and attempts < _ATTEMPTS:
         supports, faces, (pol, qs, V, lam), repairs, flips = queue.popleft()
         key = b"".join(sp.tobytes() for sp in supports) + b"|" + b"".join(
@@ -631,7 +638,8 @@ def _tighten(model: TracingModel, sm: _Smoothed, w: Array, search: _Search) -> b
         zt, ok, its = newton(ex.F, ex.jac, ex.pack(pol, qs, V, lam), 15, 1e-13, search.deadline, rcond=_RCOND)
         search.iterations += its
         if not ok:
-            if flips < _FLIPS and tau <= _TAU_FLIPS:
+            if flips < _FLIPS and tau <= flip_tau:
+                search.flip_tau = tau / 10.0  # the flip search runs once per decade of τ
                 queue.extend((sp, fc, (pol0, qs0, V0, lam0), 0, flips + 1)
                              for sp, fc in _neighbours(pol0, qs0, supports, faces))
             continue
