@@ -257,8 +257,9 @@ class PureEnumerationResult:
     ----------
     status : "pure_equilibrium" | "no_pure_equilibrium" | "undecided" | "too_large"
         a certified pure ARE was found; every pure profile is certified to have robust exploitability > tol (no
-        pure ARE, within tol); some profiles could be neither (or the time budget ran out); not attempted (more
-        than ``limit`` profiles of the others).
+        pure ARE, within tol); some profiles could be neither (or the time budget ran out); not attempted or
+        abandoned after the first chunk (more than ``limit`` profiles of the others, or a projected time over
+        ``time_limit``).
     actions : (N, S) int | None          the pure ARE, else the least-refuted profile checked (None if none).
     certificate : ExploitabilityResult | None   ``robust_exploitability`` of the pure ARE (None otherwise).
     profiles : int                       Π_i A_i^S, the pure profiles the statement covers.
@@ -325,7 +326,8 @@ def enumerate_pure(
         spec: the specification (:func:`check_pure_reduction`).
         tol: the robust exploitability below which a profile counts as an ARE (as in ``solve_are``).
         limit: at most this many profiles of the non-pivot agents (Π_{j≠p} A_j^S), else ``too_large``.
-        time_limit: CPU seconds (``time.process_time``) before giving up with ``undecided``.
+        time_limit: CPU seconds (``time.process_time``) before giving up with ``undecided``; ``too_large`` as soon
+            as the first chunk's time, times the number of chunks, exceeds it.
 
     Raises:
         ValueError: a spec the reduction does not cover, or bad budgets.
@@ -350,9 +352,17 @@ def enumerate_pure(
     margin = math.inf
     best: tuple[float, IntArray] | None = None
     n_cand = undecided = done = 0
+    n_chunks = -(-n_other // chunk)
+    t0 = time.process_time()
     for start in range(0, n_other, chunk):
         if time.process_time() > deadline:
             break
+        if start == chunk and (time.process_time() - t0) * n_chunks > time_limit:  # it would not finish in time
+            return PureEnumerationResult(
+                "too_large", None, None, total, start, n_cand, undecided, math.inf,
+                f"not enumerated: {n_other} profiles of the others would take about "
+                f"{(time.process_time() - t0) * n_chunks:.0f} s CPU > {time_limit:g} s (projected from the first "
+                f"{chunk}); no pure ARE among those")
         acts = _other_profiles(game, pivot, start, min(n_other, start + chunk))
         R, P = pure_rows(game, pivot, acts)
         br = pure_values(R, P, gamma, spec)
