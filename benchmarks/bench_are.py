@@ -135,13 +135,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cells", default="all",
                     help="comma list of family/structure/own, e.g. kl/pooled/off (the same games as in the full run)")
     ap.add_argument("--json", default=None, help="write every outcome here")
+    ap.add_argument("--shard", default="0/1", help="K/N: run every N-th game from the K-th (parallel runs; the "
+                    "same games as the full run)")
     args = ap.parse_args(argv)
+    shard, n_shards = (int(v) for v in args.shard.split("/"))
     cells = [(f, s, o) for f in ("kl", "entropy") for s in ("rectangular", "pooled") for o in (False, True)]
     cases = draw_cases(args.per_cell, cells)  # drawn for every cell, then filtered: a subset replays the same games
     if args.cells != "all":
         wanted = {tuple(c.split("/")) for c in args.cells.split(",")}
         cells = [c for c in cells if (c[0], c[1], "on" if c[2] else "off") in wanted]
         cases = [c for c in cases if (c.family, c.structure, c.perturb_own) in cells]
+    cases = cases[shard::n_shards]
     outcomes: list[Outcome] = []
     for k, case in enumerate(cases):
         out = run_case(case)
