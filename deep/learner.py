@@ -879,14 +879,19 @@ class MultiAgentLearner(NaturePerturbations):
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore :meth:`state_dict`; ValueError if it belongs to another algorithm, environment or config."""
+        """Restore :meth:`state_dict`; ValueError if it belongs to another algorithm, environment or config.
+
+        A config field the checkpoint does not have (added after it was written) matches when this learner has the
+        field's default: defaults keep the behaviour that came before the field (``AREACConfig.update_impl``)."""
         if state.get("algorithm") != self.algorithm:
             raise ValueError(f"checkpoint is for algorithm {state.get('algorithm')!r}, not {self.algorithm!r}")
         if state.get("spec") != dataclasses.asdict(self.spec):
             raise ValueError("checkpoint was written for another environment spec")
         mine = dataclasses.asdict(self.config)
         theirs = state.get("config", {})
-        diff = sorted(k for k in set(mine) | set(theirs) if _norm(mine.get(k)) != _norm(theirs.get(k)))
+        defaults = {f.name: f.default for f in dataclasses.fields(self.config) if f.default is not dataclasses.MISSING}
+        diff = sorted(k for k in set(mine) | set(theirs) if _norm(mine.get(k)) != _norm(theirs.get(k))
+                      and not (k not in theirs and k in defaults and _norm(mine[k]) == _norm(defaults[k])))
         if diff:
             raise ValueError(f"checkpoint config differs from this learner's in {diff}")
         for k, net in self.networks().items():

@@ -163,3 +163,16 @@ def test_interaction_sigma_equals_its_definition(env_name: str) -> None:
         assert torch.equal(learner.interaction_sigma(obs), learner._interaction_sigma_reference(obs))
     fixed = _filled(env_name, False, "are_ac", {"interaction_sigma": 0.2})
     assert torch.equal(fixed.interaction_sigma(batch.obs), fixed._interaction_sigma_reference(batch.obs))
+
+
+def test_a_checkpoint_written_before_update_impl_loads() -> None:
+    """A checkpoint whose config predates ``update_impl`` (no such key) resumes into a learner at the default;
+    one that names another value is refused, as any config difference is."""
+    learner = _filled("tabular:two_state", None, "are_ac", {})
+    state = learner.state_dict()
+    fresh = make_learner("are_ac", learner.spec, {**dict(state["config"]), "update_impl": "fused"}, seed=3)
+    old = {**state, "config": {k: v for k, v in state["config"].items() if k != "update_impl"}}
+    fresh.load_state_dict(old)
+    assert len(fresh.buffer) == len(learner.buffer)
+    with pytest.raises(ValueError, match="update_impl"):
+        fresh.load_state_dict(state)  # the reference learner's checkpoint names "reference"
