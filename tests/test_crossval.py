@@ -29,6 +29,7 @@ from deep.crossval import (
     check_adversaries,
     check_critic,
     exact_robust_q,
+    exploitability_bracket,
     make_game,
     reward_range,
     spec_for,
@@ -321,3 +322,36 @@ def test_end_to_end_bound_on_multi_state_suite_games(name: str) -> None:
     curve = train_end_to_end(game, learner="are_ac", seed=0, structure="rectangular")
     assert curve.episodes[-1] == E2E_EPISODES
     assert curve.final_exploitability <= EXPLOITABILITY_TOL * reward_range(game), curve.exploitability
+
+
+def test_sequential_exploitability_bracket() -> None:
+    """Property (issue 16, check 3 under ``sequential``): exploitability_bracket's upper end bounds every own
+    policy's sequential gain — checked against all pure own policies, each evaluated exactly — and its lower end is
+    tabular's search; the rectangular best response's gap, which is no such bound, falls below the lower end here
+    (so a wrong upper end would be caught). With the environment source off the two ends coincide (exact)."""
+    import itertools
+
+    from are_ref import UncertaintySpec
+    from tabular import robust_best_response, robust_evaluate
+
+    game = games.make("random", n_states=2, n_actions=2, seed=3, gamma=0.5)
+    rng = np.random.default_rng(3)
+    pol = [rng.dirichlet(np.ones(2), size=2) for _ in range(2)]
+    seq = UncertaintySpec(family="kl", rho_int=0.5, rho_env=0.5, structure="sequential")
+    b = exploitability_bracket(game, pol, seq)
+    assert not b.exact and b.lower <= b.upper
+    assert b.upper == pytest.approx(float(b.per_agent_upper.sum()))
+    below = []
+    for i in range(2):
+        v_pi = robust_evaluate(game, pol, i, seq).values
+        gains = [float(np.max(robust_evaluate(game, [np.eye(2)[list(x)] if j == i else pol[j] for j in range(2)],
+                                              i, seq).values - v_pi)) for x in itertools.product(range(2), repeat=2)]
+        assert max(gains) <= b.per_agent_upper[i] + 1e-9
+        rect = UncertaintySpec(family="kl", rho_int=0.5, rho_env=0.5, structure="rectangular")
+        below.append(float(np.max(robust_best_response(game, pol, i, rect).values - v_pi)) < b.per_agent_lower[i])
+    assert any(below)
+    off = exploitability_bracket(game, pol, UncertaintySpec(family="kl", rho_int=0.5, rho_env=None,
+                                                            structure="sequential"))
+    assert off.exact and off.upper == pytest.approx(off.lower, abs=1e-8)
+    with pytest.raises(ValueError):
+        exploitability_bracket(game, pol, UncertaintySpec(family="kl", rho_int=None, rho_env=0.5))

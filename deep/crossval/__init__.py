@@ -50,7 +50,8 @@ The package, one concept a module (each imports only those above it in this list
 
 - :mod:`deep.crossval.settings`: the suite's games, the spec of each learner, the tolerances and the budgets;
 - :mod:`deep.crossval.harness`: fixed tables in place of the networks, and the learners built on a finite game;
-- :mod:`deep.crossval.exact`: the exact references, from the game's numpy arrays;
+- :mod:`deep.crossval.exact`: the exact references, from the game's numpy arrays, and the certified bracket of a
+  ``sequential`` exploitability (:func:`exploitability_bracket`);
 - :mod:`deep.crossval.checks`: checks 1–3;
 - :mod:`deep.crossval.suite`: the suite over (game, family, learner), its records and the saved policies.
 """
@@ -69,7 +70,9 @@ from deep.crossval.checks import (
     train_end_to_end,
 )
 from deep.crossval.exact import (
+    ExploitabilityBracket,
     exact_robust_q,
+    exploitability_bracket,
 )
 from deep.crossval.harness import (
     TableCritic,
@@ -135,6 +138,7 @@ __all__ = [
     "E2E_SUITE_GENERAL",
     "E2E_SUITE_ZERO_SUM",
     "EXPLOITABILITY_TOL",
+    "ExploitabilityBracket",
     "HIERARCHY_GAME",
     "HierarchyRecord",
     "LEARNERS",
@@ -152,6 +156,7 @@ __all__ = [
     "check_adversaries",
     "check_critic",
     "exact_robust_q",
+    "exploitability_bracket",
     "gamble",
     "hierarchy_table",
     "hierarchy_values",

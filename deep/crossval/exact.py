@@ -1,14 +1,16 @@
 """The cross-validation's exact references, from the game's numpy arrays: the others' nominal mix, the robust Q of
-a fixed policy, and a policy's robust value (:mod:`deep.crossval`)."""
+a fixed policy, a policy's robust value, and the certified bracket of a policy's ``sequential`` exploitability
+(:mod:`deep.crossval`)."""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from are_ref import Game, UncertaintySpec, worst_case
-from tabular import robust_evaluate
+from tabular import robust_best_response, robust_evaluate, robust_exploitability
 
 
 def others_view(game: Game, arr: np.ndarray, i: int) -> np.ndarray:
@@ -50,3 +52,44 @@ def exact_robust_q(game: Game, policy: Sequence[np.ndarray], spec: UncertaintySp
 def mu_value(game: Game, policy: Sequence[np.ndarray], spec: UncertaintySpec) -> float:
     """Agent 0's μ₀-weighted robust value of ``policy`` (:func:`tabular.robust_evaluate`): μ₀ · V_0^π."""
     return float(robust_evaluate(game, policy, 0, spec).values @ np.asarray(game.initial))
+
+
+@dataclass(frozen=True)
+class ExploitabilityBracket:
+    """lower ≤ E ≤ upper for a policy's robust exploitability E = Σ_i max_s (V_i^BR − V_i^π) (Def. 3.5).
+
+    Attributes
+    ----------
+    lower : float            :func:`tabular.robust_exploitability`'s total (a search under ``sequential``).
+    upper : float            Σ_i max_s (V_i^BR,int − V_i^π): certified (see :func:`exploitability_bracket`).
+    per_agent_lower, per_agent_upper : (N,) float64   the same per agent.
+    exact : bool             whether ``lower`` is itself certified (then upper is not needed; it is still computed).
+    """
+
+    lower: float
+    upper: float
+    per_agent_lower: np.ndarray
+    per_agent_upper: np.ndarray
+    exact: bool
+
+
+def exploitability_bracket(game: Game, policy: Sequence[np.ndarray], spec: UncertaintySpec) -> ExploitabilityBracket:
+    r"""A certified bracket of ``policy``'s robust exploitability under ``spec`` (meant for ``sequential``, where
+    :func:`tabular.robust_exploitability` is only a lower bound: its best response is a search).
+
+    The upper end replaces agent i's best-response value by the best response of the interaction-only spec (the
+    same interaction set, the nominal kernel; a monotone γ-contraction, solved exactly by
+    :func:`tabular.robust_best_response`). It is an upper bound because the sequential stage value (Eq. 9–10) of
+    any own mix x is at most x^T Q_nom(V) q*(x), with q*(x) the first stage's minimiser of x^T Q_nom(V) q over
+    U(ν, ρ_int) and Q̲(V) ≤ Q_nom(V) entrywise (the environment minimum is below the nominal row's mean): the
+    sequential operator is dominated by the interaction-only one, so (monotonicity and contraction of the latter)
+    every sequential value, and the sequential best response, is below its fixed point V_i^BR,int. V_i^π is the
+    exact sequential evaluation (:func:`tabular.robust_evaluate`). Shapes: ``policy`` N arrays (S, A_i)."""
+    if spec.rho_int is None:
+        raise ValueError("exploitability_bracket: needs the interaction source on (rho_int is None)")
+    lo = robust_exploitability(game, policy, spec)
+    inter = replace(spec, rho_env=None, structure="rectangular")
+    up = np.array([float(np.max(robust_best_response(game, policy, i, inter).values - lo.policy_values[i]))
+                   for i in range(game.n_agents)])
+    return ExploitabilityBracket(float(lo.total), float(up.sum()), np.asarray(lo.per_agent, dtype=np.float64), up,
+                                 bool(lo.certified))
