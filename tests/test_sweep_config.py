@@ -194,6 +194,17 @@ def test_table1_grid_is_the_papers() -> None:
     assert {r.params["noise"] for r in cfg.runs} == {"mid", "high"}
 
 
+def test_table1_small_is_table1_at_a_reduced_budget() -> None:
+    """configs/table1_small.toml (docs/results/table1_small.md): Table 1's grid, seeds 111-113, 500 episodes."""
+    small, full = load_config(CONFIGS / "table1_small.toml"), load_config(CONFIGS / "table1.toml")
+    assert small.name == "table1_small" and len(small) == 4 * 4 * 2 * 3
+    strip = {"seed", "episodes", "eval_every", "eval_episodes"}
+    grid = {tuple(sorted((k, v) for k, v in r.params.items() if k not in strip)) for r in small.runs}
+    assert grid == {tuple(sorted((k, v) for k, v in r.params.items() if k not in strip)) for r in full.runs}
+    assert {r.params["seed"] for r in small.runs} == {111, 112, 113}
+    assert {r.params["episodes"] for r in small.runs} == {500}
+
+
 def test_coop_nav_and_ablation_share_their_are_ac_runs() -> None:
     a, b = load_config(CONFIGS / "coop_nav.toml"), load_config(CONFIGS / "ablation.toml")
     shared = set(a.run_ids) & set(b.run_ids)
