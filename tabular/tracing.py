@@ -89,8 +89,8 @@ _THRESHOLDS = (1e-3, 3e-2, 0.2, 1e-6)  # 1e-6 last: at moderate τ it keeps weig
 _RCOND = 1e-9  # the exact systems' Newton steps: minimum-norm least squares (non-isolated solutions)
 _REPAIRS = 4  # active-set pivots per tightening
 _FLIPS = 1  # configurations at most this many flips from a read-off one are tried where Newton fails
-_ATTEMPTS = 16  # exact systems solved per tightening
-_TAU_FLIPS = 1e-2  # the flip search runs on path points below this τ only
+_ATTEMPTS = 8  # exact systems solved per tightening
+_TAU_FLIPS = 1e-3  # the flip search runs on path points below this τ only
 _NEAR = 0.5  # a tightened point whose violations are below _NEAR · tol (1 − γ) is certified as it is
 _CORRECTOR_TOL = 1e-9
 _TAU_DIRECT = 1e-6  # path points below this τ (one per decade) are also certified as they are
@@ -534,9 +534,9 @@ class _Search:
 
 
 def _faces(model: TracingModel, sm: _Smoothed, z: Array, tau: float, supports: list[NDArray[np.bool_]],
-           qs0: list[Array], thr: float) -> list[NDArray[np.bool_] | None]:
+           qs0: list[Array], lams: list[Array], thr: float) -> list[NDArray[np.bool_] | None]:
     """Nature's slack faces for the exact system on ``supports``: nature's regime is classified by the exact problem
-    at the *snapped* profile (off-support weights set to 0), not by the path's multiplier. Under ``kl`` the ball
+    at the *snapped* profile (off-support weights set to 0) as well as by the path's multiplier. Under ``kl`` the ball
     around ν is discontinuous at the simplex's boundary: a weight e^{−Δ/τ} on the path is in the base's support
     and makes nature's constraint bind there (the tilt toward that column), while at the snapped ν the ball holds
     the cheapest vertex and nature is slack (its answer a vertex or a face mix, which the exact system needs as
@@ -556,12 +556,14 @@ def _faces(model: TracingModel, sm: _Smoothed, z: Array, tau: float, supports: l
     exact = model.nature_many(cs, nus, 0.0, "classify")
     faces: list[NDArray[np.bool_] | None] = []
     for i in range(model.N):
-        slack = exact[i][2] <= 0.0
+        exact_slack = exact[i][2] <= 0.0
         mb = model.base(nus[i]) > 0
         q = np.where(mb, qs0[i], 0.0)
         face = (q >= thr * q.max(axis=1, keepdims=True)) & mb
-        face |= exact[i][0] >= 0.5 * exact[i][0].max(axis=1, keepdims=True)  # the exact argmin (face)
-        faces.append(face & slack[:, None])
+        face |= exact_slack[:, None] & (exact[i][0] >= 0.5 * exact[i][0].max(axis=1, keepdims=True))  # its argmin
+        # slack where the exact problem says so, or where the path's multiplier is below τ (a small λ > 0 that
+        # the exact system's check turns binding again if the face's mix leaves the ball)
+        faces.append(face & (exact_slack | (lams[i] <= 0.0))[:, None])
     return faces
 
 
@@ -610,7 +612,7 @@ def _tighten(model: TracingModel, sm: _Smoothed, w: Array, search: _Search) -> b
     support-enumeration endgame restricted to the path point's neighbourhood); certify the first valid one."""
     tau = math.exp(float(w[-1]))
     z = w[:-1]
-    pol0, _, _, qs0, _, _, _ = sm.parts(z, tau)
+    pol0, _, _, qs0, _, lams, _ = sm.parts(z, tau)
     V0 = z[sm.V_idx]
     lam0 = None
     if model.pooled:
@@ -623,7 +625,7 @@ def _tighten(model: TracingModel, sm: _Smoothed, w: Array, search: _Search) -> b
     queue: deque[Item] = deque()
     for thr in _THRESHOLDS:
         supports = [p >= thr * p.max(axis=1, keepdims=True) for p in pol0]
-        queue.append((supports, _faces(model, sm, z, tau, supports, qs0, thr), (pol0, qs0, V0, lam0), 0, 0))
+        queue.append((supports, _faces(model, sm, z, tau, supports, qs0, lams, thr), (pol0, qs0, V0, lam0), 0, 0))
     attempts = 0
     flip_tau = search.flip_tau
     while queue and attempts < _ATTEMPTS:
