@@ -116,6 +116,7 @@ def _certificate(game: Game, result: AREResult, tol: float) -> str:
         f"  accuracy: {e.accuracy:.2e}   certified: {'yes' if e.certified else 'no'}   "
         f"converged: {'yes' if result.converged else 'no'}",
         f"  {result.message}",
+        *([f"  existence: {result.existence}"] if result.existence else []),
     ])
 
 
@@ -129,6 +130,7 @@ def _to_json(game: Game, spec: UncertaintySpec, result: AREResult) -> dict[str, 
         "converged": result.converged,
         "iterations": result.iterations,
         "message": result.message,
+        "existence": result.existence or None,  # pure_search only (perturb_own with kl): what it decided
         "policy": [p.tolist() for p in result.policy],
         "values": result.values.tolist(),
         "exploitability": {

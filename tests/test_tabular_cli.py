@@ -49,6 +49,23 @@ def test_json_is_written_and_loadable(tmp_path: Path, capsys: pytest.CaptureFixt
     assert len(data["values"][0]) == 3 and data["exploitability"]["certified"] is True
 
 
+def test_perturb_own_kl_reports_what_pure_search_decided(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """perturb_own with kl runs pure_search; its existence status reaches the printed certificate and --json, and
+    equals solve_are's own (matching pennies: no pure ARE, the uniform profile is a mixed one; docs/tabular.md)."""
+    from are_ref import UncertaintySpec
+    from tabular.are import solve_are
+
+    out_file = tmp_path / "mp.json"
+    code = run(["solve", "matching_pennies", "--family", "kl", "--rho-int", "0.5", "--rho-env", "off",
+                "--perturb-own", "--json", str(out_file), "--no-progress"])
+    data = json.loads(out_file.read_text())
+    direct = solve_are(games.make("matching_pennies"), UncertaintySpec(family="kl", rho_int=0.5, perturb_own=True))
+    assert data["method"] == direct.method == "pure_search"
+    assert data["existence"] == direct.existence != ""
+    assert code == (0 if direct.converged else 1) and data["converged"] is direct.converged
+    assert f"existence: {direct.existence}" in capsys.readouterr().out
+
+
 def test_game_file_round_trip(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     path = tmp_path / "mp.json"
     games.make("matching_pennies", gamma=0.5).save(path)
