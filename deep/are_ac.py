@@ -681,6 +681,20 @@ class AREAC(MultiAgentLearner):
         once (:class:`_Shared`; ``AREACConfig.update_impl``)."""
         sh = self._shared_inputs(batch)
         ys, y_nom = self._fused_targets(batch, sh)
+        return self._round_steps(batch, ys, y_nom, sh)
+
+    def _round_reference(self, batch: TensorBatch) -> dict[str, float]:
+        """Alg. 1 lines 16–21 (the round as first written): the targets, then :meth:`_round_steps`."""
+        separate = self.adv_critic is not self.critic
+        targets = [self.critic_target, self.adv_critic_target] if separate else [self.critic_target]
+        ys = self.robust_targets(batch, targets, self.actor_target)
+        y_nom = self.nominal_target(batch) if self.nominal_critic is not None else None
+        return self._round_steps(batch, ys, y_nom, None)
+
+    def _round_steps(self, batch: TensorBatch, ys: Sequence[torch.Tensor], y_nom: torch.Tensor | None,
+                     sh: _Shared | None) -> dict[str, float]:
+        """The steps of a round once its targets are known, shared by both implementations: the critics' TD steps,
+        the actor's step, nature's steps (from ``sh`` when the fused round computed its inputs), the models' steps."""
         metrics = self.critic_step("critic", self.critic, ys[0], batch)
         if self.adv_critic is not self.critic:
             metrics |= self.critic_step("adv_critic", self.adv_critic, ys[1], batch)
@@ -693,30 +707,7 @@ class AREAC(MultiAgentLearner):
         else:
             metrics |= self.continuous_actor_step(batch, joint)
         if self.nature is not None:
-            metrics |= self._nature_losses(batch, sh)
-        metrics |= self.model_step(batch)
-        return metrics
-
-    def _round_reference(self, batch: TensorBatch) -> dict[str, float]:
-        """Alg. 1 lines 16–21 (the round as first written): the targets, the critics' steps, the actor's step,
-        nature's steps, the models' steps."""
-        separate = self.adv_critic is not self.critic
-        targets = [self.critic_target, self.adv_critic_target] if separate else [self.critic_target]
-        ys = self.robust_targets(batch, targets, self.actor_target)
-        y_nom = self.nominal_target(batch) if self.nominal_critic is not None else None
-        metrics = self.critic_step("critic", self.critic, ys[0], batch)
-        if separate:
-            metrics |= self.critic_step("adv_critic", self.adv_critic, ys[1], batch)
-        if self.nominal_critic is not None:
-            assert y_nom is not None
-            metrics |= self.critic_step("nominal_critic", self.nominal_critic, y_nom, batch)
-        joint = self._others_against_nature(batch)
-        if self.discrete:
-            metrics |= self.discrete_actor_step(batch, joint)
-        else:
-            metrics |= self.continuous_actor_step(batch, joint)
-        if self.nature is not None:
-            metrics |= self._nature_losses(batch)  # also logs sets/* (nature's divergence from the centres)
+            metrics |= self._nature_losses(batch, sh)  # also logs sets/* (nature's divergence from the centres)
         metrics |= self.model_step(batch)
         return metrics
 
