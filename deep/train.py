@@ -88,7 +88,7 @@ from deep.common import (
     set_rng_state,
     versions,
 )
-from deep.envs.base import MultiAgentEnv, StepResult
+from deep.envs.base import MultiAgentEnv, step_decision
 from deep.envs.noise import NOISE_LEVELS
 from deep.envs.registry import ENV_NAMES, TABULAR_PREFIX, make_env
 from deep.envs.roles import evaluation_columns
@@ -280,13 +280,6 @@ def _eval_seed(seed: int, k: int) -> int:
     return (seed * 1_000_003 + 500_000_000 + k) % (2**31 - 1)
 
 
-def _observe(env: MultiAgentEnv, result: StepResult) -> StepResult:
-    observe = getattr(env, "observe", None)
-    if observe is None:
-        return result
-    return dataclasses.replace(result, obs=list(observe()))
-
-
 def run_episode(
     env: MultiAgentEnv,
     learner: MultiAgentLearner,
@@ -307,13 +300,8 @@ def run_episode(
     t = 0
     while True:
         decision = learner.act(obs, state, explore=explore, transition_row=row_fn, rng=rng)
-        if decision.next_state_distribution is not None:
-            result = env.step(decision.actions, next_state_distribution=decision.next_state_distribution)  # type: ignore[call-arg]
-        else:
-            result = env.step(decision.actions)
-        if decision.physical_delta is not None:
-            env.perturb_physical_state(decision.physical_delta)
-            result = _observe(env, result)
+        result = step_decision(env, decision.actions, next_state_distribution=decision.next_state_distribution,
+                               physical_delta=decision.physical_delta)
         next_state = env.state()
         t += 1
         if explore:

@@ -18,6 +18,7 @@ Conventions
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
@@ -122,3 +123,26 @@ class PerturbableEnv(MultiAgentEnv, Protocol):
     def observe(self) -> list[np.ndarray]:
         """The per-agent observations of the current (possibly perturbed) state, as ``reset``/``step`` give them."""
         ...
+
+
+def step_decision(
+    env: MultiAgentEnv,
+    actions: list[Any],
+    *,
+    next_state_distribution: np.ndarray | None = None,
+    physical_delta: np.ndarray | None = None,
+) -> StepResult:
+    """One step of ``env`` as a learner decided it (Alg. 1 lines 9–11): the joint action — on finite games under the
+    environment adversary's ``next_state_distribution`` when there is one —, then the adversary's physical push
+    ``physical_delta`` (``perturb_physical_state``), after which the observations are re-read (``observe()``, where
+    the environment has it: :class:`PerturbableEnv`), so that the result holds the ones the agents act on next."""
+    if next_state_distribution is not None:
+        result = env.step(actions, next_state_distribution=next_state_distribution)  # type: ignore[call-arg]
+    else:
+        result = env.step(actions)
+    if physical_delta is not None:
+        env.perturb_physical_state(physical_delta)
+        observe = getattr(env, "observe", None)
+        if observe is not None:
+            result = dataclasses.replace(result, obs=list(observe()))
+    return result

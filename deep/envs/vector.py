@@ -31,14 +31,13 @@ adversary's kernel row on finite games, its physical push followed by ``observe(
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from deep.envs.base import EnvSpec, MultiAgentEnv, StepResult
+from deep.envs.base import EnvSpec, MultiAgentEnv, StepResult, step_decision
 
 __all__ = ["VectorEnv", "VectorStep", "episode_seed", "make_vector_env"]
 
@@ -207,16 +206,8 @@ class VectorEnv:
             if a is None:
                 raise ValueError(f"copy {c} is in an episode and needs a joint action, got None")
             nsd = None if next_state_distributions is None else next_state_distributions[c]
-            if nsd is not None:
-                result = env.step(a, next_state_distribution=nsd)  # type: ignore[call-arg]
-            else:
-                result = env.step(a)
             delta = None if physical_deltas is None else physical_deltas[c]
-            if delta is not None:
-                env.perturb_physical_state(delta)
-                observe = getattr(env, "observe", None)
-                if observe is not None:
-                    result = dataclasses.replace(result, obs=list(observe()))
+            result = step_decision(env, a, next_state_distribution=nsd, physical_delta=delta)
             nxt = np.asarray(env.state(), dtype=np.float32).reshape(-1)
             results[c] = result
             next_states[c] = nxt
