@@ -17,10 +17,18 @@ both under the "mid" noise of training) and each algorithm, with the paper's net
   "<algo> (reference)" measure (issue 14's target for ARE-AC: ≥ 1.5);
 - **update ms**: the CPU time of the fastest update round; **act+env ms**: the CPU time per environment step
   outside the update rounds (acting, the environment, storing);
+- **GFLOP** and **GFLOP/s**: the floating-point operations of one update round (matrix products, as
+  :class:`torch.utils.flop_counter.FlopCounterMode` counts them: every multiply-add of ``mm``/``bmm``/``baddbmm``
+  and their backward passes as two; the elementwise work, Adam and the Polyak averages are not counted) and that
+  count over the fastest round's CPU time: how efficiently a round uses the processor, which
+  :func:`matmul_peak` bounds (the rate of one batched product of the critics' widest layer, Table 3);
 - with ``--loop``, **loop CPU steps/s**, **loop update ms** and **batched speed-up**: the same learner with
   per-agent-loop networks instead of stacked weights, and the ratio loop / batched of the update time.
 
-Prints a Markdown table and, per environment, the two target ratios. ``--quick`` shortens the measurement (a
+Prints a Markdown table and, per environment, the two target ratios and :func:`ratio_ceiling`: the largest
+``× MADDPG`` an implementation of ARE-AC's round could reach on this processor if its round ran at the peak matmul
+rate and its acting cost no more than MADDPG's, and the matmul rate its round would need for the target at its
+measured acting cost. ``--quick`` shortens the measurement (a
 100-step warm-up with ``learning_starts`` lowered to it — the update rounds cost the same, their batch is full — and 3
 blocks unless ``--rounds``); numbers are noisy on a shared machine, which is why only ratios within one process are
 reported as the result. ``--json FILE`` also writes the CPU steps/s of every (env, algo) for
@@ -68,6 +76,67 @@ class Measurement:
     """CPU milliseconds of the fastest update round."""
     act_env_ms: float
     """CPU milliseconds per environment step outside the update rounds (the block with the best CPU rate)."""
+    update_gflop: float
+    """Matrix-product GFLOP of one update round (:class:`torch.utils.flop_counter.FlopCounterMode`)."""
+
+    @property
+    def gflops(self) -> float:
+        """The round's matrix-product GFLOP per CPU second of its fastest round."""
+        return self.update_gflop / max(self.update_ms / 1000.0, 1e-12)
+
+
+@dataclasses.dataclass(frozen=True)
+class Ceiling:
+    """What the matmul count says about a learner's ratio to MADDPG on one processor (:func:`ratio_ceiling`)."""
+
+    ceiling: float
+    """The largest × MADDPG reachable if the learner's round ran at ``peak_gflops`` and it acted at MADDPG's
+    measured cost per step: MADDPG's time per step over act_MADDPG + GFLOP / (peak · update_every)."""
+    needed_gflops: float
+    """The matmul rate (GFLOP per CPU second) the learner's round would need for ``target`` × MADDPG at its own
+    measured acting cost; ``inf`` where that acting cost alone exceeds the target's time per step."""
+    needed_gflops_maddpg_acting: float
+    """The same rate if the learner acted at MADDPG's measured cost per step."""
+    peak_gflops: float
+    target: float
+
+
+def ratio_ceiling(maddpg: Measurement, other: Measurement, *, peak_gflops: float, update_every: int,
+                  target: float = TARGET_MADDPG) -> Ceiling:
+    """A ceiling on ``other``'s CPU throughput ratio to MADDPG from counted work: a round of G GFLOP takes at least
+    G / peak seconds, and a learner that evaluates MADDPG's actors and steps the same environment spends at least
+    MADDPG's acting time per step, so
+
+        ratio ≤ t_MADDPG / (act_MADDPG + G / (peak · update_every)),   t_MADDPG = 1 / (MADDPG's CPU steps/s),
+
+    and the target ratio r needs a rate G / (update_every · (t_MADDPG / r − act)) at an acting cost ``act`` per step
+    (the learner's own, and MADDPG's). Times in seconds; ``peak_gflops`` from :func:`matmul_peak`."""
+    if peak_gflops <= 0 or update_every < 1 or target <= 0:
+        raise ValueError(f"need peak_gflops > 0, update_every >= 1 and target > 0; got {peak_gflops}, "
+                         f"{update_every}, {target}")
+    t_m = 1.0 / maddpg.steps_per_cpu_second
+    best = maddpg.act_env_ms / 1000.0 + other.update_gflop / (peak_gflops * update_every)
+
+    def needed(act_ms: float) -> float:
+        room = t_m / target - act_ms / 1000.0
+        return other.update_gflop / (update_every * room) if room > 0 else float("inf")
+
+    return Ceiling(t_m / best, needed(other.act_env_ms), needed(maddpg.act_env_ms), peak_gflops, target)
+
+
+def matmul_peak(batch: int = 64, widths: tuple[int, int] = (1024, 512), members: int = 3, repeats: int = 30) -> float:
+    """GFLOP per CPU second of one batched product (members, batch, widths[0]) × (members, widths[0], widths[1]) —
+    the critics' widest layer (Table 3: 1024 → 512) at Table 2's batch for three agents — the best of ``repeats``:
+    the rate a round made only of such products would reach on this processor with the current torch threads."""
+    gen = torch.Generator().manual_seed(0)
+    a = torch.randn(members, batch, widths[0], generator=gen)
+    w = torch.randn(members, widths[0], widths[1], generator=gen)
+    best = float("inf")
+    for _ in range(repeats):
+        t = time.process_time()
+        torch.bmm(a, w)
+        best = min(best, time.process_time() - t)
+    return 2.0 * members * batch * widths[0] * widths[1] / max(best, 1e-9) / 1e9
 
 
 class _Runner:
@@ -90,7 +159,7 @@ class _Runner:
         self.learner.set_physical_scale(getattr(self.env, "noise_scale", None))
         self.episode = 0
         self.update_times: list[float] = []
-        real_update = self.learner.update
+        real_update = self.real_update = self.learner.update
 
         def timed_update() -> dict[str, float]:
             t = time.process_time()
@@ -126,7 +195,15 @@ class _Runner:
         best = int(np.argmax(self.block_cpu_rates))
         return Measurement(self.env_name, self.label, self.batched, max(self.block_rates),
                            self.block_cpu_rates[best], 1000.0 * ups[0] if ups else float("nan"),
-                           self.block_act_ms[best])
+                           self.block_act_ms[best], self.count_flops())
+
+    def count_flops(self) -> float:
+        """GFLOP of one more (untimed) update round, counted by torch's FLOP counter (matrix products only)."""
+        from torch.utils.flop_counter import FlopCounterMode
+
+        with FlopCounterMode(display=False) as counter:
+            self.real_update()
+        return counter.get_total_flops() / 1e9
 
     def close(self) -> None:
         self.env.close()
@@ -147,12 +224,15 @@ def run(envs: Sequence[str], algos: Sequence[str], *, quick: bool, references: S
         f"{os.cpu_count()} cores), noise mid; best of {rounds} interleaved blocks of {block} steps after {warmup} "
         "warm-up steps; Tables 2–3 network sizes; one update round per 50 steps. steps/s: wall clock; CPU steps/s: "
         "per second of this process's CPU time (the ratios use it: other load on the machine barely enters); "
-        "update ms: CPU time of the fastest update round; act+env ms: CPU time per step outside the update rounds.",
+        "update ms: CPU time of the fastest update round; act+env ms: CPU time per step outside the update rounds; "
+        "GFLOP: matrix-product work of one update round (torch's FLOP counter); GFLOP/s: that over the fastest round.",
         "",
-        "| env | algorithm | steps/s | CPU steps/s | × MADDPG | × reference | update ms | act+env ms |" + loop_head,
-        "|---|---|---:|---:|---:|---:|---:|---:|" + ("---:|---:|---:|" if loop else ""),
+        "| env | algorithm | steps/s | CPU steps/s | × MADDPG | × reference | update ms | act+env ms | GFLOP "
+        "| GFLOP/s |" + loop_head,
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|" + ("---:|---:|---:|" if loop else ""),
     ]
     summary: list[str] = []
+    peak = matmul_peak()
     for env_name in envs:
         keys = [(a, False, True) for a in algos]
         keys += [(a, True, True) for a in algos if a in references]
@@ -162,7 +242,8 @@ def run(envs: Sequence[str], algos: Sequence[str], *, quick: bool, references: S
             for _ in range(rounds):
                 for r in runners.values():
                     r.block(block)
-            res = {k: r.result() for k, r in runners.items()}
+                res = {k: r.result() for k, r in runners.items()}
+            every = {k: int(r.learner.config.update_every) for k, r in runners.items()}
         finally:
             for r in runners.values():
                 r.close()
@@ -178,7 +259,8 @@ def run(envs: Sequence[str], algos: Sequence[str], *, quick: bool, references: S
                 slow = res.get((algo, True, True))
                 vs_ref = f"{m.steps_per_cpu_second / slow.steps_per_cpu_second:.2f}" if slow is not None else ""
                 row = (f"| {env_name} | {m.algo} | {m.steps_per_second:.0f} | {m.steps_per_cpu_second:.0f} | "
-                       f"{m.steps_per_cpu_second / base:.2f} | {vs_ref} | {m.update_ms:.1f} | {m.act_env_ms:.2f} |")
+                       f"{m.steps_per_cpu_second / base:.2f} | {vs_ref} | {m.update_ms:.1f} | {m.act_env_ms:.2f} | "
+                       f"{m.update_gflop:.2f} | {m.gflops:.0f} |")
                 if loop:
                     lp = res[(algo, False, False)]
                     row += (f" {lp.steps_per_cpu_second:.0f} | {lp.update_ms:.1f} | "
@@ -192,7 +274,19 @@ def run(envs: Sequence[str], algos: Sequence[str], *, quick: bool, references: S
                         f"update round {m.update_ms:.1f} → {fast.update_ms:.1f} ms "
                         f"({m.update_ms / max(fast.update_ms, 1e-9):.2f}×), maddpg's "
                         f"{res[('maddpg', False, True)].update_ms:.1f} ms")
-    return "\n".join([*lines, "", *summary])
+        for algo in algos:
+            if algo == "maddpg" or (algo, False, True) not in res:
+                continue
+            c = ratio_ceiling(res[("maddpg", False, True)], res[(algo, False, True)], peak_gflops=peak,
+                              update_every=every[(algo, False, True)])
+            m = res[(algo, False, True)]
+            summary.append(
+                f"- {env_name}: {algo}'s round {m.update_gflop:.2f} GFLOP at {m.gflops:.0f} GFLOP/s (maddpg "
+                f"{res[('maddpg', False, True)].update_gflop:.2f} at {res[('maddpg', False, True)].gflops:.0f}); "
+                f"ceiling on × MADDPG at the matmul peak {peak:.0f} GFLOP/s and MADDPG's acting cost: "
+                f"{c.ceiling:.2f}; × MADDPG ≥ {c.target} needs {c.needed_gflops:.0f} GFLOP/s at its own acting "
+                f"cost, {c.needed_gflops_maddpg_acting:.0f} at MADDPG's")
+    return "\n".join([*lines, "", f"matmul peak (matmul_peak): {peak:.0f} GFLOP/s", *summary])
 
 
 def machine() -> str:
