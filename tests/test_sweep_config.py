@@ -245,6 +245,19 @@ def test_estimate_from_a_number_and_from_benchmark_json(tmp_path: Path) -> None:
         load_throughput("-3")
 
 
+def test_estimate_says_which_runs_are_vectorised() -> None:
+    """Runs with num_envs > 1 are counted and named in the estimate (the benchmark's figure is one copy's: an upper
+    bound on their cost); a sweep without them prints no such line."""
+    base = {"sweep": {"name": "v"}, "fixed": {"episodes": 10}, "grid": {"env": ["simple_spread"], "algo": ["maddpg"],
+                                                                       "seed": [1, 2]}}
+    plain = estimate_cost(parse_config(base), load_throughput("1000"))
+    assert plain.vectorised_runs == 0 and "num_envs" not in plain.describe()
+    vec = parse_config({**base, "grid": {**base["grid"], "num_envs": [1, 8]}})
+    est = estimate_cost(vec, load_throughput("1000"))
+    assert est.runs == 4 and est.vectorised_runs == 2
+    assert "2 run(s) set num_envs > 1" in est.describe() and "upper bound" in est.describe()
+
+
 @pytest.mark.parametrize(
     "name", ["table1", "coop_nav", "ablation", "mujoco", "decomposition", "smoke", "noise_scaling"]
 )

@@ -15,7 +15,9 @@ Throughput is in environment steps per second of one run (one worker, ``torch.se
 number given with ``--steps-per-second``, or a JSON file, by default the one ``benchmarks/bench_deep.py --json``
 writes (:data:`THROUGHPUT_FILE`, :func:`write_throughput`), read by :func:`load_throughput`. No figure is ever
 assumed: without either, the estimate refuses (:class:`ThroughputMissing`, exit code 2) and says how to get one.
-The estimate names where its figure comes from.
+The estimate names where its figure comes from. The benchmark measures one environment copy per run
+(``num_envs`` = 1); runs with ``num_envs`` > 1 (vectorised rollouts) are estimated at that rate, an upper bound on
+their cost, and the estimate says how many runs it applied to.
 """
 
 from __future__ import annotations
@@ -193,6 +195,8 @@ class CostEstimate:
     sweep: str
     rows: tuple[CostRow, ...]
     throughput_source: str
+    vectorised_runs: int = 0
+    """Runs with ``num_envs`` > 1, estimated at the one-copy throughput (an upper bound on their cost)."""
 
     @property
     def runs(self) -> int:
@@ -224,6 +228,10 @@ class CostEstimate:
         ]
         if cores:
             lines.append(f"  ≈ {self.wall_hours(cores):,.1f} h wall-clock on {cores} cores")
+        if self.vectorised_runs:
+            lines.append(f"  {self.vectorised_runs} run(s) set num_envs > 1 (vectorised rollouts): estimated at the "
+                         "one-copy throughput, an upper bound on their cost (benchmarks/bench_vector.py measures "
+                         "what K copies buy)")
         lines.append(f"  {'env':<18} {'algo':<8} {'runs':>5} {'steps':>15} {'steps/s':>9} {'CPU-h':>9}")
         for r in self.rows:
             lines.append(
@@ -247,7 +255,9 @@ def estimate_cost(config: SweepConfig, throughput: Throughput, run_fn: Any = Non
     ``"module:function"`` path, or None: the config's, else the default) when it knows how."""
     fn = resolve_run_fn(run_fn if run_fn is not None else config.run_fn)
     acc: dict[tuple[str, str], list[float]] = {}
+    vectorised = 0
     for spec in config.runs:
+        vectorised += int(int(spec.params.get("num_envs", 1) or 1) > 1)
         env, algo = str(spec.params["env"]), str(spec.params["algo"])
         sps = throughput.lookup(env, algo)
         steps = run_steps(spec, fn)
@@ -261,4 +271,4 @@ def estimate_cost(config: SweepConfig, throughput: Throughput, run_fn: Any = Non
         CostRow(env, algo, int(v[0]), int(v[1]), float(v[2]), float(v[3]), float(v[4]))
         for (env, algo), v in acc.items()
     )
-    return CostEstimate(config.name, rows, throughput.source)
+    return CostEstimate(config.name, rows, throughput.source, vectorised)
