@@ -110,9 +110,12 @@ class AREResult:
     message : str
         What was done and why, in one or two sentences.
     existence : str
-        ``pure_search`` only (perturb_own with kl): its :attr:`~tabular.pure_search.PureSearchResult.status`
+        ``pure_search`` (perturb_own with kl): its :attr:`~tabular.pure_search.PureSearchResult.status`
         ("pure_equilibrium", "mixed_equilibrium", "no_pure_equilibrium": certified, no pure profile is an ARE, or
-        "undecided"); "" for the other methods.
+        "undecided"). ``tracing`` with kl, where its pure enumeration ran and decided
+        (:attr:`tabular.tracing.TracingResult.pure_status`): "pure_equilibrium" (method "pure_search"),
+        "mixed_equilibrium" (no pure ARE, a certified mixed one), "no_pure_equilibrium" (no pure ARE, none
+        found); "" otherwise.
     """
 
     policy: list[Array]
@@ -513,7 +516,14 @@ def _tighten(
 def _tracing(game: Game, spec: UncertaintySpec, tol: float, max_iter: int, seed: int) -> AREResult:
     """The smoothed tracing homotopy of :mod:`tabular.tracing`, certified here as every method is."""
     tr = solve_tracing(game, spec, tol=tol, max_iter=max_iter, seed=seed)
-    return _result(game, spec, tr.policy, tol, tr.iterations, "tracing", tr.message, tr.certificate)
+    pure = tr.converged and tr.pure_status == "pure_equilibrium"
+    res = _result(game, spec, tr.policy, tol, tr.iterations, "pure_search" if pure else "tracing", tr.message,
+                  tr.certificate)
+    if pure:
+        return replace(res, existence="pure_equilibrium")
+    if tr.pure_status == "no_pure_equilibrium":
+        return replace(res, existence="mixed_equilibrium" if res.converged else "no_pure_equilibrium")
+    return res
 
 
 # ----------------------------------------------------------------------------------------------------

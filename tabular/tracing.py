@@ -65,7 +65,7 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -75,9 +75,10 @@ from are_ref.spec import UncertaintySpec
 from are_ref.worst_case import in_set
 from tabular.continuation import coloured_jacobian, newton, pattern, tangent
 from tabular.exploitability import ExploitabilityResult, robust_exploitability
+from tabular.pure_enumeration import check_pure_reduction, enumerate_pure, one_hot
 from tabular.tracing_model import TracingModel, lam_of, pooled_multipliers
 
-__all__ = ["TracingResult", "tracing_applies", "solve_tracing"]
+__all__ = ["TracingResult", "pure_reduction_spec", "tracing_applies", "solve_tracing"]
 
 Array = NDArray[np.float64]
 IntArray = NDArray[np.intp]
@@ -94,6 +95,8 @@ _TAU_FLIPS = 1e-3  # the flip search runs on path points below this τ only
 _NEAR = 0.5  # a tightened point whose violations are below _NEAR · tol (1 − γ) is certified as it is
 _CORRECTOR_TOL = 1e-9
 _TAU_DIRECT = 1e-6  # path points below this τ (one per decade) are also certified as they are
+_FIRST_PATH = 0.5  # with the pure enumeration to follow (kl), the first path gets this share of the time budget
+_PURE_LIMIT = 100_000  # the enumeration runs where the non-pivot agents have at most this many pure profiles
 
 
 @dataclass(frozen=True)
@@ -116,6 +119,11 @@ class TracingResult:
         Paths followed (the uniform prior first, then seeded priors while time is left).
     message : str
         What happened, in one sentence.
+    pure_status : str
+        The pure enumeration's outcome (:func:`tabular.pure_enumeration.enumerate_pure`, run for the kl family
+        after the first path fails, see :func:`solve_tracing`): "pure_equilibrium" (``policy`` is the certified
+        pure ARE it found), "no_pure_equilibrium" (certified: no pure profile is an ARE), "undecided",
+        "too_large"; "" where it did not run.
     """
 
     policy: list[Array]
@@ -124,6 +132,31 @@ class TracingResult:
     iterations: int
     paths: int
     message: str
+    pure_status: str = ""
+
+
+def pure_reduction_spec(spec: UncertaintySpec) -> UncertaintySpec | None:
+    """The ``perturb_own`` spec whose pure-profile reduction (:mod:`tabular.pure_enumeration`) also decides the
+    pure AREs of ``spec`` (perturb_own off), or None where it does not apply.
+
+    With the kl family and perturb_own off, at a pure profile agent i's interaction ball is the KL ball around the
+    others' point mass δ_b, which is {δ_b}: nature has no interaction room, as with perturb_own (ball around
+    δ_(a,b)). A pure deviation e_a leaves it none either, and the pooled budget on the one row δ_(a,b) is that
+    row's rectangular ball, so V_i^π and the pure deviations' values are the reduced game's. A mixed deviation x
+    is no better than the best pure one: with q = δ_b fixed the stage payoff is xᵀQ̲(s)δ_b (rectangular, linear
+    in x) or max_λ Σ_a x_a Φ_ab(λ) − λρ_env (pooled, a maximum of functions linear in x: convex). So a pure
+    profile's robust exploitability is the same under both specs, and the reduced game's pure equilibria are the
+    pure AREs of ``spec`` (tested in ``tests/test_pooled_endgame.py``)."""
+    if spec.perturb_own or not spec.interaction_on or not spec.set_family.base_is_nominal:
+        return None
+    if spec.structure not in ("rectangular", "pooled"):
+        return None
+    on = replace(spec, perturb_own=True)
+    try:
+        check_pure_reduction(on)
+    except ValueError:
+        return None
+    return on
 
 
 def tracing_applies(game: Game, spec: UncertaintySpec) -> bool:
@@ -749,6 +782,11 @@ def solve_tracing(
 ) -> TracingResult:
     """An ARE of ``game`` under ``spec`` by the smoothed tracing homotopy and exact tightening (module docstring).
 
+    For the kl family (interaction on) the pure AREs are decided exactly by the certified pure enumeration
+    (:func:`pure_reduction_spec`): where the first path (given at most half of ``time_limit``) does not certify,
+    the enumeration runs; a pure ARE it finds is certified under ``spec`` and returned, otherwise the further
+    paths follow (``pure_status`` says what the enumeration decided).
+
     Args:
         game: N ≥ 2 agents.
         spec: ``rectangular`` or ``pooled`` (or ``sequential`` with a source off), ``perturb_own`` off.
@@ -775,26 +813,51 @@ def solve_tracing(
     if isinstance(max_paths, bool) or not isinstance(max_paths, int) or max_paths < 1:
         raise ValueError(f"max_paths: must be an integer >= 1, got {max_paths!r}")
     model = TracingModel(game, spec)
-    search = _Search(game, spec, tol, time.process_time() + time_limit)
+    start = time.process_time()
+    deadline = start + time_limit
+    search = _Search(game, spec, tol, deadline)
+    pure_spec = pure_reduction_spec(spec)
+    pure_status, pure_note = "", ""
     why = ""
     last: list[Array] = [np.full((game.n_states, a), 1.0 / a) for a in game.action_counts]
     paths = 0
     for k in range(max_paths):
-        if time.process_time() > search.deadline:
+        if time.process_time() > deadline:
             break
         paths += 1
+        # the first path may not use up the budget the pure enumeration is to get
+        search.deadline = start + _FIRST_PATH * time_limit if (k == 0 and pure_spec is not None) else deadline
         ok, last, why = _follow(model, search, seed + k, max_iter)
+        search.deadline = deadline
         if ok:
             assert search.best is not None
             pol, cert = search.best
             return TracingResult(pol, cert, True, search.iterations, paths,
                                  f"Smoothed tracing homotopy, path {paths} ({why}), exact saddle-point "
-                                 f"conditions on its supports and nature's faces, certified.")
+                                 f"conditions on its supports and nature's faces, certified{pure_note}.",
+                                 pure_status)
+        if k == 0 and pure_spec is not None and time.process_time() < deadline:
+            # kl: the pure AREs are the pure equilibria of the environment-robust game (pure_reduction_spec),
+            # which the certified enumeration decides in well under a second on the benchmark's games; a path
+            # that ends at a near-pure profile converges to it only slowly (docs/tabular.md)
+            en = enumerate_pure(game, pure_spec, tol=tol, limit=_PURE_LIMIT,
+                                time_limit=max(deadline - time.process_time(), 1e-3))
+            pure_status = en.status
+            if en.status == "pure_equilibrium":
+                assert en.actions is not None
+                pol_p = one_hot(game, en.actions)
+                if search.offer(pol_p):  # certified under ``spec`` itself
+                    assert search.best is not None
+                    return TracingResult(search.best[0], search.best[1], True, search.iterations, paths,
+                                         f"The first tracing path did not certify ({why}); the certified pure "
+                                         f"enumeration found a pure ARE ({en.message}).", pure_status)
+            pure_note = ("; the pure enumeration certified that no pure profile is an ARE"
+                         if en.status == "no_pure_equilibrium" else f"; pure enumeration: {en.status}")
     if search.best is not None:
         pol, cert = search.best
         return TracingResult(pol, cert, False, search.iterations, paths,
-                             f"Smoothed tracing homotopy: no path certified ({paths} path(s); last: {why}); "
-                             f"the best tightened candidate is returned.")
+                             f"Smoothed tracing homotopy: no path certified ({paths} path(s); last: {why}"
+                             f"{pure_note}); the best tightened candidate is returned.", pure_status)
     return TracingResult(last, None, False, search.iterations, paths,
-                         f"Smoothed tracing homotopy: no path certified ({paths} path(s); last: {why}); the "
-                         f"last point of the path is returned.")
+                         f"Smoothed tracing homotopy: no path certified ({paths} path(s); last: {why}"
+                         f"{pure_note}); the last point of the path is returned.", pure_status)
