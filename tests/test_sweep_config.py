@@ -205,6 +205,20 @@ def test_table1_small_is_table1_at_a_reduced_budget() -> None:
     assert {r.params["episodes"] for r in small.runs} == {500}
 
 
+def test_ablation_small_is_fig5_at_table1_smalls_budget() -> None:
+    """configs/ablation_small.toml (docs/results/ablation_small.md): configs/ablation.toml's grid (Fig. 5), seeds
+    111-113, at configs/table1_small.toml's budget."""
+    small, full = load_config(CONFIGS / "ablation_small.toml"), load_config(CONFIGS / "ablation.toml")
+    budget = load_config(CONFIGS / "table1_small.toml")
+    assert small.name == "ablation_small" and len(small) == 4 * 2 * 3
+    strip = {"seed", "episodes", "eval_every", "eval_episodes"}
+    grid = {tuple(sorted((k, v) for k, v in r.params.items() if k not in strip)) for r in small.runs}
+    assert grid == {tuple(sorted((k, v) for k, v in r.params.items() if k not in strip)) for r in full.runs}
+    assert {r.params["seed"] for r in small.runs} == {111, 112, 113}
+    for key in ("episodes", "eval_every", "eval_episodes", "episode_length"):
+        assert {r.params[key] for r in small.runs} == {r.params[key] for r in budget.runs}
+
+
 def test_coop_nav_and_ablation_share_their_are_ac_runs() -> None:
     a, b = load_config(CONFIGS / "coop_nav.toml"), load_config(CONFIGS / "ablation.toml")
     shared = set(a.run_ids) & set(b.run_ids)
