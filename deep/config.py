@@ -94,6 +94,22 @@ class LearnerConfig:
     chatters around the kink with an amplitude proportional to the step while the average of its iterates settles
     (Polyak–Ruppert averaging; the average strategy is also what fictitious play and CFR certify). Measured in
     ``docs/crossval.md``."""
+    actor_magnet: float = 0.0
+    """τ_m > 0 (finite games, needs ``policy_average``): each actor's loss gains τ_m · KL(π_θ(· | s) ‖ π̄(· | s)) at
+    the mini-batch's states, π̄ the moving average of ``policy_average`` — magnetic mirror descent (Sokota, D'Orazio,
+    Kolter, Loizou, Lanctot, Mitliagkas, Brown & Kroer 2023, "A unified approach to reinforcement learning, quantal
+    response equilibria, and two-player zero-sum games") with the magnet moved to the iterates' average, as in
+    Perolat et al. 2021 ("From Poincaré recurrence to convergence in imperfect information games: finding
+    equilibrium via regularization"). The pull toward the slowly moving average damps the rotation of gradient play
+    around a mixed equilibrium of a zero-sum game, and since the term and its gradient vanish where π = π̄ it adds no
+    bias at a fixed point (an annealed pull toward the uniform policy would end at a quantal-response equilibrium
+    instead). 0 = off (not in the paper). Measured in ``docs/crossval.md``."""
+    actor_optimism: float = 0.0
+    """β ∈ (0, 1]: an optimistic actor step θ ← θ + (1 + β) Δ_t − β Δ_{t−1}, Δ_t the optimiser's (Adam's) own step
+    of round t; β = 1 is optimistic gradient descent-ascent in its Adam form ("Optimistic Adam": Daskalakis, Ilyas,
+    Syrgkanis & Zeng 2018, "Training GANs with optimism"; in Markov games with slowly updated critics: Wei, Lee,
+    Zhang & Luo 2021, "Last-iterate convergence of decentralized optimistic gradient descent/ascent in
+    infinite-horizon competitive Markov games"). 0 = off (not in the paper)."""
 
     def __post_init__(self) -> None:
         for name in ("gamma", "tau"):
@@ -115,6 +131,13 @@ class LearnerConfig:
         if self.policy_average is not None and (isinstance(self.policy_average, bool)
                                                 or not 0 < self.policy_average <= 1):
             raise ValueError(f"policy_average must be None or in (0, 1], got {self.policy_average!r}")
+        _positive("actor_magnet", self.actor_magnet, allow_zero=True)
+        if self.actor_magnet > 0 and self.policy_average is None:
+            raise ValueError(f"actor_magnet = {self.actor_magnet!r} pulls toward the policy average: it needs "
+                             "policy_average (got None)")
+        if isinstance(self.actor_optimism, bool) or not (math.isfinite(self.actor_optimism)
+                                                         and 0 <= self.actor_optimism <= 1):
+            raise ValueError(f"actor_optimism must be in [0, 1], got {self.actor_optimism!r}")
         if self.grad_clip is not None:
             _positive("grad_clip", self.grad_clip)
         for name in ("actor_hidden", "critic_hidden"):
