@@ -104,12 +104,6 @@ class LearnerConfig:
     around a mixed equilibrium of a zero-sum game, and since the term and its gradient vanish where π = π̄ it adds no
     bias at a fixed point (an annealed pull toward the uniform policy would end at a quantal-response equilibrium
     instead). 0 = off (not in the paper). Measured in ``docs/crossval.md``."""
-    actor_optimism: float = 0.0
-    """β ∈ (0, 1]: an optimistic actor step θ ← θ + (1 + β) Δ_t − β Δ_{t−1}, Δ_t the optimiser's (Adam's) own step
-    of round t; β = 1 is optimistic gradient descent-ascent in its Adam form ("Optimistic Adam": Daskalakis, Ilyas,
-    Syrgkanis & Zeng 2018, "Training GANs with optimism"; in Markov games with slowly updated critics: Wei, Lee,
-    Zhang & Luo 2021, "Last-iterate convergence of decentralized optimistic gradient descent/ascent in
-    infinite-horizon competitive Markov games"). 0 = off (not in the paper)."""
 
     def __post_init__(self) -> None:
         for name in ("gamma", "tau"):
@@ -135,9 +129,6 @@ class LearnerConfig:
         if self.actor_magnet > 0 and self.policy_average is None:
             raise ValueError(f"actor_magnet = {self.actor_magnet!r} pulls toward the policy average: it needs "
                              "policy_average (got None)")
-        if isinstance(self.actor_optimism, bool) or not (math.isfinite(self.actor_optimism)
-                                                         and 0 <= self.actor_optimism <= 1):
-            raise ValueError(f"actor_optimism must be in [0, 1], got {self.actor_optimism!r}")
         if self.grad_clip is not None:
             _positive("grad_clip", self.grad_clip)
         for name in ("actor_hidden", "critic_hidden"):

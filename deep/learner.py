@@ -144,7 +144,6 @@ class MultiAgentLearner(NaturePerturbations):
         self.updates = 0
         self.episode = 0
         self._policy_average: np.ndarray | None = None  # (N, S, act_max) float64, config.policy_average
-        self._actor_delta: list[torch.Tensor] | None = None  # Δ_{t−1} of config.actor_optimism, per parameter
         if config.actor_magnet > 0 and not (self.finite and self.discrete):
             raise ValueError("actor_magnet: only for finite games (tabular:* environments), where the policy "
                              "average it pulls toward exists")
@@ -737,24 +736,7 @@ class MultiAgentLearner(NaturePerturbations):
         if self.config.grad_clip is not None:
             for net in nets:
                 clip_grad_norm_per_member(net, self.config.grad_clip)
-        if name == "actor" and self.config.actor_optimism > 0:
-            self._optimistic_step(opt)
-        else:
-            opt.step()
-
-    @torch.no_grad()
-    def _optimistic_step(self, opt: torch.optim.Optimizer) -> None:
-        """``LearnerConfig.actor_optimism`` β: the optimiser's step Δ_t, then θ ← θ + β (Δ_t − Δ_{t−1}), so that
-        θ_{t+1} = θ_t + (1 + β) Δ_t − β Δ_{t−1} (Δ_{−1} = 0)."""
-        params = [p for group in opt.param_groups for p in group["params"]]
-        before = [p.detach().clone() for p in params]
         opt.step()
-        deltas = [p.detach() - b for p, b in zip(params, before, strict=True)]
-        prev = self._actor_delta if self._actor_delta is not None else [torch.zeros_like(d) for d in deltas]
-        beta = self.config.actor_optimism
-        for p, d, d_prev in zip(params, deltas, prev, strict=True):
-            p.add_(d - d_prev, alpha=beta)
-        self._actor_delta = deltas
 
     def critic_step(
         self, name: str, net: StackedMLP | LoopMLP, y: torch.Tensor, batch: TensorBatch
@@ -912,7 +894,6 @@ class MultiAgentLearner(NaturePerturbations):
             "torch_gen": self.torch_gen.get_state(),
             "counters": {"steps": self.steps, "updates": self.updates, "episode": self.episode},
             "policy_average": None if self._policy_average is None else self._policy_average.copy(),
-            "actor_delta": None if self._actor_delta is None else [d.clone() for d in self._actor_delta],
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -942,8 +923,6 @@ class MultiAgentLearner(NaturePerturbations):
         self.steps, self.updates, self.episode = int(c["steps"]), int(c["updates"]), int(c["episode"])
         avg = state.get("policy_average")
         self._policy_average = None if avg is None else np.array(avg, dtype=np.float64)
-        delta = state.get("actor_delta")
-        self._actor_delta = None if delta is None else [torch.as_tensor(d).to(self.device).clone() for d in delta]
 
 
 def _norm(v: Any) -> Any:

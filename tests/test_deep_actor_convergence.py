@@ -1,6 +1,6 @@
-"""The actor's last-iterate options on a one-state zero-sum game (``LearnerConfig.actor_magnet``,
-``LearnerConfig.actor_optimism``): simultaneous gradient play of the learners' own actor step against an exact
-critic, where plain play circles the mixed equilibrium and the options must bring the last iterate to it."""
+"""The actor's pull toward its policy average (``LearnerConfig.actor_magnet``) on a one-state zero-sum game:
+simultaneous gradient play of the learners' own actor step against an exact critic, where plain play cycles
+around the mixed equilibrium (out to the simplex's edges) and the pull must bring the last iterate to it."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ from are_ref import games
 from deep.algorithms import make_learner
 from deep.config import LearnerConfig
 from deep.crossval.harness import full_batch
+from deep.envs.base import EnvSpec
 from deep.envs.tabular import TabularEnv
 from deep.learner import MultiAgentLearner
 from deep.records import TensorBatch
@@ -59,28 +60,28 @@ def _play(learner: MultiAgentLearner, batch: TensorBatch) -> tuple[np.ndarray, f
         flat = torch.cat([torch.nn.functional.one_hot(d, 3).float() for d in draws], dim=1)  # (B, F)
         learner.discrete_actor_step(batch, flat.unsqueeze(0).expand(2, -1, -1))
         learner._average_policy(learner.config.policy_average or 1.0)
-        dist.append(float((probs.double().numpy() - EQUILIBRIUM).__abs__().max()))
+        dist.append(float(np.abs(probs.double().numpy() - EQUILIBRIUM).max()))
     moved = float((torch.cat([p.detach().flatten() for p in learner.actor.parameters()]) - start).norm())
     return np.array(dist), moved
 
 
-@pytest.mark.parametrize("option", [{"actor_magnet": 0.2}])
-def test_option_settles_the_last_iterate_where_plain_play_circles(option: dict) -> None:
+def test_magnet_settles_the_last_iterate_where_plain_play_cycles() -> None:
     plain, moved_plain = _play(*_learner())
-    with_option, moved = _play(*_learner(**option))
+    learner, batch = _learner(actor_magnet=0.2)
+    pulled, moved = _play(learner, batch)
     assert moved > 1.0 and moved_plain > 1.0  # both actors learn: the parameters move far from their start
-    late_plain, late = plain[-100:].max(), with_option[-100:].max()
-    assert late_plain > 0.15  # plain gradient play is still circling, far from the equilibrium
-    assert late < 0.05 and late < late_plain / 3
+    late_plain, late = plain[-100:].max(), pulled[-100:].max()
+    assert late_plain > 0.15  # plain gradient play still cycles, far from the equilibrium
+    assert late < 0.05 and late < late_plain / 3  # the pulled last iterate has settled at it
+    assert learner._policy_average is not None  # and so has the magnet it was pulled toward
+    assert np.abs(learner._policy_average[:, 0] - EQUILIBRIUM).max() < 0.05
 
 
-def test_options_are_validated() -> None:
+def test_magnet_is_validated() -> None:
     with pytest.raises(ValueError, match="actor_magnet"):
         LearnerConfig(actor_magnet=-0.1)
     with pytest.raises(ValueError, match="actor_magnet"):
         LearnerConfig(actor_magnet=0.1)  # no policy average to pull toward
-    with pytest.raises(ValueError, match="actor_optimism"):
-        LearnerConfig(actor_optimism=1.5)
-    with pytest.raises(ValueError, match="actor_optimism"):
-        LearnerConfig(actor_optimism=True)  # type: ignore[arg-type]
-    assert LearnerConfig(actor_magnet=0.1, policy_average=0.01).actor_magnet == 0.1
+    continuous = EnvSpec("point", 1, (2,), 2, (1,), False, -1.0, 1.0, 4, 2)
+    with pytest.raises(ValueError, match="actor_magnet"):
+        make_learner("maddpg", continuous, {"actor_magnet": 0.1, "policy_average": 0.01})  # no tabular average
