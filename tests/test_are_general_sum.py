@@ -94,7 +94,7 @@ def test_tracing_refuses_what_it_does_not_solve() -> None:
 
 def test_an_exhausted_budget_says_so_and_returns_a_certified_candidate() -> None:
     g = games.make("random", n_agents=2, n_states=3, n_actions=3, seed=100, gamma=0.9)
-    spec = UncertaintySpec("kl", rho_int=0.3, rho_env=0.2)
+    spec = UncertaintySpec("entropy", rho_int=0.3, rho_env=0.2)  # kl: the pure enumeration certifies one
     tr = solve_tracing(g, spec, tol=_tol(g), max_iter=2, max_paths=1)
     assert not tr.converged and "no path certified" in tr.message and "step budget" in tr.message
     res = solve_are(g, spec, method="tracing", tol=_tol(g), max_iter=2)
