@@ -92,6 +92,9 @@ _REPAIRS = 4  # active-set pivots per tightening
 _FLIPS = 1  # configurations at most this many flips from a read-off one are tried where Newton fails
 _ATTEMPTS = 8  # exact systems solved per tightening
 _TAU_FLIPS = 1e-3  # the flip search runs on path points below this τ only
+_LOOSE = 1e-3  # an exact system's residual below which its unconverged solution still goes to the check
+_BISECT_FINE = 70  # bisection steps of the budget rows' polish (θ to ~1e-19: the rows can be steep)
+_RETRY = 0.1  # a configuration whose exact system failed is started again once τ is this factor smaller
 _NEAR = 0.5  # a tightened point whose violations are below _NEAR · tol (1 − γ) is certified as it is
 _CORRECTOR_TOL = 1e-9
 _TAU_DIRECT = 1e-6  # path points below this τ (one per decade) are also certified as they are
@@ -465,6 +468,35 @@ class _Exact:
         J, _ = coloured_jacobian(self.F, z, Fz, self.pattern, h)
         return J
 
+    def solve_lambda(self, z: Array, iters: int = 40) -> Array:
+        """z with every pooled θ_i(s) set to the root of its own (exact) budget equation at z's policy, values and
+        faces: bisection on θ ∈ [−40, log 1e6], all (i, s) at once, since the row b(λ(θ)) + min(θ, 0) depends on
+        θ_i(s) alone and is nondecreasing in it (spent is nonincreasing in λ). The path's θ is a poor start for
+        the exact system: the path's environment rows sit at temperature λ + τ sc, so where its budget is slack
+        (θ = −b(0) < 0) its b(0) is that of the smoothed rows, far from the exact one (the budget rows then
+        dominated the exact systems' residuals, ≈ 1.8 against ≈ 4e-3 for the others, on kl/pooled 409380)."""
+        idx = self.lam_idx.ravel()
+        lo = np.full(idx.size, -40.0)
+        hi = np.full(idx.size, math.log(1e6))
+        w = z.copy()
+
+        def rows(theta: Array) -> Array:
+            w[idx] = theta
+            return self.F(w)[idx]
+
+        if not np.all(np.isfinite(rows(lo))) or not np.all(np.isfinite(rows(hi))):
+            return z
+        for _ in range(iters):
+            mid = 0.5 * (lo + hi)
+            r = rows(mid)
+            if not np.all(np.isfinite(r)):
+                return z
+            lo = np.where(r < 0.0, mid, lo)
+            hi = np.where(r < 0.0, hi, mid)
+        out = z.copy()
+        out[idx] = 0.5 * (lo + hi)
+        return out
+
     def check(self, z: Array) -> tuple[list[Array], bool, list[NDArray[np.bool_]], list[NDArray[np.bool_] | None],
                                       float]:
         """Whether z is a stage saddle point at every (i, s) (see the module docstring), the policy at z, and the
@@ -553,7 +585,7 @@ class _Search:
     def __init__(self, game: Game, spec: UncertaintySpec, tol: float, deadline: float) -> None:
         self.game, self.spec, self.tol, self.deadline = game, spec, tol, deadline
         self.best: tuple[list[Array], ExploitabilityResult] | None = None
-        self.tried: set[bytes] = set()
+        self.tried: dict[bytes, float] = {}  # configuration -> the smallest τ its exact system was started from
         self.iterations = 0
         self.certificates = 0
         self.flip_tau = _TAU_FLIPS
@@ -638,6 +670,23 @@ def _neighbours(pol: list[Array], qs: list[Array], supports: list[NDArray[np.boo
     return [(a, b) for _, a, b in out]
 
 
+def _stalled_on_budget(ex: _Exact, z: Array) -> bool:
+    """Newton's method stopped where the pooled budget rows are the only residual above _LOOSE / 10."""
+    r = ex.F(z)
+    if not np.all(np.isfinite(r)):
+        return False
+    lam_rows = np.zeros(r.size, dtype=bool)
+    lam_rows[ex.lam_idx.ravel()] = True
+    return bool(np.max(np.abs(r[~lam_rows]), initial=0.0) <= 0.1 * _LOOSE < np.max(np.abs(r[lam_rows])))
+
+
+def _small_residual(ex: _Exact, z: Array) -> bool:
+    """The exact system's residual at z is below _LOOSE: close enough for the saddle-point check and the
+    certificate, which alone decide (a budget row off by 1e-4 moves λ by ~1e-7 where it is steep)."""
+    r = ex.F(z)
+    return bool(np.all(np.isfinite(r)) and np.max(np.abs(r)) <= _LOOSE)
+
+
 def _tighten(model: TracingModel, sm: _Smoothed, w: Array, search: _Search) -> bool:
     """Read supports and nature's faces off the path point w; solve the exact conditions, repairing supports and
     faces where the solution is not a saddle point, and trying the configurations one flip away where Newton's
@@ -665,14 +714,24 @@ def _tighten(model: TracingModel, sm: _Smoothed, w: Array, search: _Search) -> b
         supports, faces, (pol, qs, V, lam), repairs, flips = queue.popleft()
         key = b"".join(sp.tobytes() for sp in supports) + b"|" + b"".join(
             b"-" if f is None else f.tobytes() for f in faces)
-        if key in search.tried:
-            continue
-        search.tried.add(key)
+        if tau > _RETRY * search.tried.get(key, math.inf):
+            continue  # tried from a path point not much farther up the path
+        search.tried[key] = tau
         attempts += 1
         ex = _Exact(model, supports, faces)
-        zt, ok, its = newton(ex.F, ex.jac, ex.pack(pol, qs, V, lam), 15, 1e-13, search.deadline, rcond=_RCOND)
+        z0 = ex.pack(pol, qs, V, lam)
+        if model.pooled:
+            z0 = ex.solve_lambda(z0)
+        zt, ok, its = newton(ex.F, ex.jac, z0, 15, 1e-13, search.deadline, rcond=_RCOND)
         search.iterations += its
-        if not ok:
+        if not ok and model.pooled and _stalled_on_budget(ex, zt):
+            # the budget rows alone are off: where the exact budget binds at a tiny λ (the env rows' tilt moves on
+            # the scale of V's gaps) the row is steep (slope ~1e4 in θ on kl/pooled 409380) and Newton stalls
+            # there; solve those rows exactly and restart from that point
+            zt, ok, its = newton(ex.F, ex.jac, ex.solve_lambda(zt, iters=_BISECT_FINE), 8, 1e-13, search.deadline,
+                                 rcond=_RCOND)
+            search.iterations += its
+        if not ok and not _small_residual(ex, zt):
             if flips < _FLIPS and tau <= flip_tau:
                 search.flip_tau = tau / 10.0  # the flip search runs once per decade of τ
                 queue.extend((sp, fc, (pol0, qs0, V0, lam0), 0, flips + 1)
