@@ -47,7 +47,18 @@ solution with x ≥ 0, q ≥ 0, q ∈ U on slack faces, no off-support action be
 is a stage saddle point at every (i, s), and it is passed to :func:`tabular.exploitability.robust_exploitability`,
 which alone decides (computed from scratch, independently of this module). A tightened solution that is not a saddle
 point is repaired (supports and faces pivoted, as in an active-set method) up to four times; path points below
-τ = 1e-6 are also certified as they are.
+τ = 1e-6, and the last point of a path that ends below τ = 1e-3, are also certified as they are. Under ``pooled``
+the exact systems' budget rows are started at their own exact roots (the path's θ carries the smoothed rows' b(0))
+and solved exactly again where Newton's method stalls on them alone (a budget binding at a tiny λ makes its row
+steep); a near-solution (residual < 1e-3) still goes to the check and the certificate. For ``kl`` the pure AREs
+are decided by the certified pure enumeration (:func:`pure_reduction_spec`) after the first path.
+
+**Pooled is not concave in the agent's own mix.** At fixed nature q the pooled stage payoff
+max_λ xᵀΦ(λ)q − λρ_env is a maximum of functions linear in x, hence convex: where nature has no room (kl with the
+others pure at s, or a small ρ_int) the best response is pure, and a mixed x meeting the first-order conditions
+this module solves (x optimal against Φ(λ*), λ* optimal for x) is a best response only where every support
+action's own budget optimum is at the same λ* (or λ* = 0). The path then tracks stationary points that need not
+be equilibria; the certificate's exact branch-and-bound best response tells them apart (``docs/tabular.md``).
 
 **Guarantees.** None beyond the certificate: computing a general-sum equilibrium is PPAD-hard, and the path can in
 principle turn back or be lost (the result then says so, with the best certified candidate). The first-order
@@ -98,6 +109,7 @@ _RETRY = 0.1  # a configuration whose exact system failed is started again once 
 _NEAR = 0.5  # a tightened point whose violations are below _NEAR · tol (1 − γ) is certified as it is
 _CORRECTOR_TOL = 1e-9
 _TAU_DIRECT = 1e-6  # path points below this τ (one per decade) are also certified as they are
+_TAU_OFFER = 1e-3  # a path ending below this τ has its last point certified as it is
 _FIRST_PATH = 0.5  # with the pure enumeration to follow (kl), the first path gets this share of the time budget
 _PURE_LIMIT = 100_000  # the enumeration runs where the non-pivot agents have at most this many pure profiles
 
@@ -752,6 +764,16 @@ def _tighten(model: TracingModel, sm: _Smoothed, w: Array, search: _Search) -> b
     return False
 
 
+def _last_offer(search: _Search, last: list[Array], log_tau: float, why: str) -> tuple[bool, list[Array], str]:
+    """A path that ends (lost, or a budget spent) below τ = _TAU_OFFER: its last point goes to the certificate
+    as it is (kl/pooled 181498: the path was lost at τ = 5.3e-6, where its one-step gains were ≤ 7.5e-8 while every
+    tightening failed)."""
+    tau = math.exp(log_tau)
+    if tau <= _TAU_OFFER and search.offer(last):
+        return True, last, f"{why} at tau = {tau:.2g}, where its last point certified as it is"
+    return False, last, f"{why} (reached tau = {tau:.2g})"
+
+
 def _follow(model: TracingModel, search: _Search, seed: int, max_iter: int) -> tuple[bool, list[Array], str]:
     """One path from τ = 10 with the prior of ``seed`` (0: uniform). Returns (certified, last policy, why)."""
     S, counts = model.S, model.counts
@@ -786,9 +808,9 @@ def _follow(model: TracingModel, search: _Search, seed: int, max_iter: int) -> t
     last_sig, last_tau = b"", math.inf
     while True:
         if time.process_time() > search.deadline:
-            return False, last, f"time budget spent (reached tau = {math.exp(w[-1]):.2g})"
+            return _last_offer(search, last, float(w[-1]), "time budget spent")
         if path_its >= max_iter:
-            return False, last, f"step budget spent (reached tau = {math.exp(w[-1]):.2g})"
+            return _last_offer(search, last, float(w[-1]), "step budget spent")
         wp = w + step * t_dir
 
         def G(v: Array, wp: Array = wp, t_dir: Array = t_dir) -> Array:
@@ -803,7 +825,7 @@ def _follow(model: TracingModel, search: _Search, seed: int, max_iter: int) -> t
         if not ok or abs(wn[-1] - w[-1]) > 3.0:
             step *= 0.5
             if step < step_min:
-                return False, last, f"the path was lost (reached tau = {math.exp(w[-1]):.2g})"
+                return _last_offer(search, last, float(w[-1]), "the path was lost")
             continue
         Hn = sm.H(wn)
         t_new = tangent(sm.jac(wn, Hn), wn - w)
@@ -891,9 +913,10 @@ def solve_tracing(
         if ok:
             assert search.best is not None
             pol, cert = search.best
+            how = (", exact saddle-point conditions on its supports and nature's faces" if why.startswith("tightened")
+                   else "")
             return TracingResult(pol, cert, True, search.iterations, paths,
-                                 f"Smoothed tracing homotopy, path {paths} ({why}), exact saddle-point "
-                                 f"conditions on its supports and nature's faces, certified{pure_note}.",
+                                 f"Smoothed tracing homotopy, path {paths} ({why}){how}, certified{pure_note}.",
                                  pure_status)
         if k == 0 and pure_spec is not None and time.process_time() < deadline:
             # kl: the pure AREs are the pure equilibria of the environment-robust game (pure_reduction_spec),

@@ -64,3 +64,75 @@ def test_a_pooled_game_whose_paths_fail_is_certified_by_the_pure_enumeration(mon
     assert all(np.all((p == 0.0) | (p == 1.0)) for p in res.policy)
     again = robust_exploitability(g, res.policy, spec)  # from scratch, under the perturb_own-off spec itself
     assert again.certified and again.total <= tol
+
+
+def test_exact_budget_rows_are_solved_by_their_own_bisection() -> None:
+    """_Exact.solve_lambda: every pooled budget row b(λ(θ)) + min(θ, 0) is zero after it, or at a jump of the row
+    (each row depends on its own θ_i(s) alone and is nondecreasing in it), whatever θ the start carried; the other
+    unknowns are untouched."""
+    g = games.make("random", n_agents=2, n_states=2, n_actions=2, seed=3, gamma=0.9)
+    spec = UncertaintySpec("kl", rho_int=0.5, rho_env=0.5, structure="pooled")
+    model = tracing.TracingModel(g, spec)
+    rng = np.random.default_rng(0)
+    pol = [rng.dirichlet(np.ones(2), size=2) for _ in range(2)]
+    supports = [np.ones((2, 2), dtype=bool) for _ in range(2)]
+    ex = tracing._Exact(model, supports, [None, None])
+    z0 = ex.pack(pol, [np.zeros((2, 2))] * 2, rng.normal(size=(2, 2)), np.array([[-2.0, 0.5], [3.0, 0.0]]))
+    rows = ex.lam_idx.ravel()
+    assert np.max(np.abs(ex.F(z0)[rows])) > 0.1
+    z = ex.solve_lambda(z0, iters=70)
+    F0, F1 = ex.F(z0), ex.F(z)
+    for k in rows:
+        if abs(F1[k]) > 1e-9:
+            # no root: the row jumps across the returned θ (nature's vertex answer switches columns there, a kink
+            # of the concave dual in λ), and bisection returns the jump
+            lo, hi = z.copy(), z.copy()
+            lo[k] -= 1e-12
+            hi[k] += 1e-12
+            assert ex.F(lo)[k] < 0.0 < ex.F(hi)[k]
+    assert np.sum(np.abs(F1[rows]) <= 1e-9) >= 2
+    others = np.setdiff1d(np.arange(z.size), rows)
+    np.testing.assert_array_equal(z[others], z0[others])
+    assert not np.allclose(F0[others], F1[others])  # the values' rows see the new multipliers
+
+
+def test_a_pooled_game_without_a_pure_are_is_certified_by_the_budget_rows_polish(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """kl/pooled seed 409380 of the benchmark (N = 3, S = A = 3, no pure ARE): the exact systems stall on the
+    budget rows (started at the path's θ, or steep where the budget binds at a tiny λ); with them solved
+    exactly the path's tightening certifies a mixed ARE."""
+    g = games.make("random", n_agents=3, n_states=3, n_actions=3, seed=409380, gamma=0.9)
+    spec = UncertaintySpec("kl", rho_int=0.1, rho_env=0.5, structure="pooled")
+    tol = _tol(g)
+    with monkeypatch.context() as mp:  # the earlier endgame: the path's θ, Newton's verdict, each system once
+        mp.setattr(tracing._Exact, "solve_lambda", lambda self, z, iters=40: z)
+        mp.setattr(tracing, "_stalled_on_budget", lambda ex, z: False)
+        mp.setattr(tracing, "_small_residual", lambda ex, z: False)
+        mp.setattr(tracing, "_RETRY", 0.0)
+        mp.setattr(tracing, "pure_reduction_spec", lambda _spec: None)
+        old = solve_tracing(g, spec, tol=tol, max_paths=1)
+    assert not old.converged
+    res = solve_are(g, spec, tol=tol)
+    assert res.converged, res.message
+    assert res.method == "tracing"  # the first path's tightening (the pure enumeration did not run)
+    assert any(np.any((p > 1e-3) & (p < 1 - 1e-3)) for p in res.policy)
+    again = robust_exploitability(g, res.policy, spec)
+    assert again.certified and again.total <= tol
+
+
+def test_a_path_ending_deep_has_its_last_point_certified_and_only_there() -> None:
+    """_last_offer: a path that ends (lost, or out of budget) below τ = 1e-3 hands its last point to the
+    certificate, which decides; above it nothing is certified (no certificate is spent)."""
+    g = games.make("random", n_agents=2, n_states=1, n_actions=2, seed=152958, gamma=0.95)
+    spec = UncertaintySpec("entropy", rho_int=0.1, rho_env=0.1, structure="pooled")
+    tol = _tol(g)
+    are = solve_are(g, spec, tol=tol)
+    assert are.converged
+    search = tracing._Search(g, spec, tol, float("inf"))
+    ok, _, why = tracing._last_offer(search, are.policy, float(np.log(1e-2)), "the path was lost")
+    assert not ok and search.certificates == 0 and "reached tau = 0.01" in why
+    uniform = [np.full((1, 2), 0.5), np.full((1, 2), 0.5)]
+    ok, _, _ = tracing._last_offer(search, uniform, float(np.log(1e-5)), "the path was lost")
+    assert not ok and search.certificates == 1  # certified, and not an ARE
+    ok, _, why = tracing._last_offer(search, are.policy, float(np.log(1e-5)), "the path was lost")
+    assert ok and search.certificates == 2 and "certified as it is" in why
