@@ -172,11 +172,18 @@ def main(argv: list[str] | None = None) -> int:
               f"{sm['worst_wall']:.2f} | {sm['median_cpu']:.2f} | {sm['worst_cpu']:.2f} |")
     for cell in cells:  # pure_search's cells: certified AREs, certified non-existence, undecided (existence field)
         rows = [o for o in outcomes if (o.case.family, o.case.structure, o.case.perturb_own) == cell and o.existence]
-        if rows:
+        if rows and cell[2]:
             ok, no = sum(r.converged for r in rows), sum(r.existence == "no_pure_equilibrium" for r in rows)
-            print(f"{cell[0]}/{cell[1]}/{'on' if cell[2] else 'off'}: {ok} certified ARE ("
+            print(f"{cell[0]}/{cell[1]}/on: {ok} certified ARE ("
                   f"{sum(r.existence == 'mixed_equilibrium' for r in rows)} mixed), {no} certified no pure ARE, "
                   f"{len(rows) - ok - no} undecided; decided {100 * (ok + no) / len(rows):.1f} %")
+        elif rows:  # tracing's kl cells: the pure enumeration ran after a first path that did not certify
+            pure = sum(r.existence == "pure_equilibrium" for r in rows)
+            mixed = sum(r.existence == "mixed_equilibrium" for r in rows)
+            none = sum(r.existence == "no_pure_equilibrium" for r in rows)
+            print(f"{cell[0]}/{cell[1]}/off: the pure enumeration ran on {len(rows)} game(s) (first path not "
+                  f"certified): {pure} pure ARE, {mixed} no pure ARE and a mixed one certified later, {none} no pure "
+                  f"ARE and none certified")
     seq_rows = []
     if args.sequential > 0:
         seq_cases = draw_cases(args.sequential, [("kl", "sequential", False), ("entropy", "sequential", False)],
