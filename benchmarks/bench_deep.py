@@ -242,7 +242,7 @@ def run(envs: Sequence[str], algos: Sequence[str], *, quick: bool, references: S
             for _ in range(rounds):
                 for r in runners.values():
                     r.block(block)
-                res = {k: r.result() for k, r in runners.items()}
+            res = {k: r.result() for k, r in runners.items()}
             every = {k: int(r.learner.config.update_every) for k, r in runners.items()}
         finally:
             for r in runners.values():

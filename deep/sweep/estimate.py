@@ -257,7 +257,8 @@ def estimate_cost(config: SweepConfig, throughput: Throughput, run_fn: Any = Non
     acc: dict[tuple[str, str], list[float]] = {}
     vectorised = 0
     for spec in config.runs:
-        vectorised += int(int(spec.params.get("num_envs", 1) or 1) > 1)
+        if int(spec.params.get("num_envs") or 1) > 1:
+            vectorised += 1
         env, algo = str(spec.params["env"]), str(spec.params["algo"])
         sps = throughput.lookup(env, algo)
         steps = run_steps(spec, fn)
