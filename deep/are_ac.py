@@ -121,6 +121,13 @@ class AREACConfig(RobustConfig):
     the scores at O(1), where a two-category adversary can turn within a few steps (without it the fixed-β share
     of the tilt's gradient grows ‖z‖ for as long as one side is the worst case, and the time to turn grows with
     it). 0 = Eq. 18–19 as written."""
+    nature_steps: int = 1
+    """Nature's gradient steps per update round (≥ 1): the first on the round's mini-batch, each further one on a
+    fresh mini-batch from the buffer, against the same critics and actors. More than 1 puts nature on the faster
+    timescale of the two-timescale reading of Alg. 1 (the inner minimisation tracked more closely than the actor
+    moves: Lin, Jin & Jordan 2020, "On gradient descent ascent for nonconvex-concave minimax problems"; Heusel et
+    al. 2017's two time-scale rule), with a smaller per-step noise than a larger ``adversary_lr`` would have.
+    1 = Alg. 1 as written (one step per round)."""
     update_impl: str = "fused"
     """How the update round is computed; both compute the same quantities in the same order (equal to float32
     rounding, tested in ``tests/test_deep_update_fused.py``). "fused" (the default): what the round's losses share is
@@ -145,6 +152,8 @@ class AREACConfig(RobustConfig):
         if self.joint_adversary and self.structure != "rectangular":
             raise ValueError("the joint (GUM) adversary maximises both sources at once: structure='rectangular'")
         _positive_or_zero("score_penalty", self.score_penalty)
+        if isinstance(self.nature_steps, bool) or not isinstance(self.nature_steps, int) or self.nature_steps < 1:
+            raise ValueError(f"nature_steps must be an integer >= 1, got {self.nature_steps!r}")
         if self.update_impl not in UPDATE_IMPLS:
             raise ValueError(f"update_impl must be one of {UPDATE_IMPLS}, got {self.update_impl!r}")
 
@@ -708,6 +717,10 @@ class AREAC(MultiAgentLearner):
             metrics |= self.continuous_actor_step(batch, joint)
         if self.nature is not None:
             metrics |= self._nature_losses(batch, sh)  # also logs sets/* (nature's divergence from the centres)
+            cfg = self.config
+            assert isinstance(cfg, AREACConfig)
+            for _ in range(cfg.nature_steps - 1):  # the faster timescale: fresh mini-batches, nothing shared
+                metrics |= self._nature_losses(self.tensor_batch(self.buffer.sample(cfg.batch_size, self.np_rng)))
         metrics |= self.model_step(batch)
         return metrics
 

@@ -86,6 +86,14 @@ class LearnerConfig:
     """K > 0: the actor's learning rate after k update rounds is actor_lr / (1 + k / K) (a Robbins–Monro schedule,
     so that the last iterate settles at a kinked equilibrium instead of chattering around it); None = constant (the
     paper's Table 2)."""
+    critic_lr_decay: float | None = None
+    """K > 0: after k update rounds every critic's learning rate (the critic, nature's critic, the nominal critic)
+    and, for robust learners, nature's adversaries' is its base rate / √(1 + k / K); None = constant (the paper's
+    Table 2). With ``actor_lr_decay`` this is the two-timescale stochastic-approximation schedule (Borkar 1997,
+    "Stochastic approximation with two time scales"; Konda & Tsitsiklis 2003, "On actor-critic algorithms"):
+    Σ steps = ∞ and the steps → 0 for both, and the actor's step / the critics' → 0, so the critics and nature
+    track the moving policy while their mini-batch noise, which a constant step leaves as an error floor under
+    the policy's own convergence, also vanishes."""
     policy_average: float | None = None
     """Finite games: after every update round keep π̄ ← (1 − τ̄) π̄ + τ̄ π, an exponential moving average of the
     tabular policy with rate τ̄ = this value (the first round sets π̄ = π); ``tabular_policy(env, averaged=True)``
@@ -120,8 +128,9 @@ class LearnerConfig:
                      "action_samples"):
             _integer(name, getattr(self, name), 1)
         _integer("learning_starts", self.learning_starts, 0)
-        if self.actor_lr_decay is not None:
-            _positive("actor_lr_decay", self.actor_lr_decay)
+        for name in ("actor_lr_decay", "critic_lr_decay"):
+            if getattr(self, name) is not None:
+                _positive(name, getattr(self, name))
         if self.policy_average is not None and (isinstance(self.policy_average, bool)
                                                 or not 0 < self.policy_average <= 1):
             raise ValueError(f"policy_average must be None or in (0, 1], got {self.policy_average!r}")

@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import math
 from collections.abc import Callable, Sequence
 from typing import Any, ClassVar
 
@@ -181,6 +182,15 @@ class MultiAgentLearner(NaturePerturbations):
             if self.behaviour is not None:
                 opts["behaviour"] = _adam(self.behaviour.parameters(), lr=c.dynamics_lr)
         return opts
+
+    def _decayed_lrs(self) -> dict[str, float]:
+        """The optimisers ``critic_lr_decay`` schedules, with their base rates: the critics and nature's adversaries
+        (not the actor, which has ``actor_lr_decay``, nor the models φ and the behaviour model)."""
+        c = self.config
+        out = {name: c.critic_lr for name in ("critic", "adv_critic", "nominal_critic") if name in self.optimisers}
+        if isinstance(c, RobustConfig) and self.nature is not None:
+            out |= {name: c.adversary_lr for name in self.nature.parameter_groups() if name in self.optimisers}
+        return out
 
     def build_robust_parts(self, *, int_dim: int, env_dim: int, joint: bool, condition_dim: int,
                            dynamics: bool, behaviour: bool, nominal_critic: bool = False) -> None:
@@ -712,6 +722,11 @@ class MultiAgentLearner(NaturePerturbations):
             lr = self.config.actor_lr / (1.0 + self.updates / self.config.actor_lr_decay)
             for group in self.optimisers["actor"].param_groups:
                 group["lr"] = lr
+        if self.config.critic_lr_decay is not None:
+            scale = 1.0 / math.sqrt(1.0 + self.updates / self.config.critic_lr_decay)
+            for name, base in self._decayed_lrs().items():
+                for group in self.optimisers[name].param_groups:
+                    group["lr"] = base * scale
         metrics = self._update_round(batch)
         for target, online in self.target_pairs():
             soft_update(target, online, self.config.tau)
