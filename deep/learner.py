@@ -187,7 +187,8 @@ class MultiAgentLearner(NaturePerturbations):
         """The optimisers ``critic_lr_decay`` schedules, with their base rates: the critics and nature's adversaries
         (not the actor, which has ``actor_lr_decay``, nor the models φ and the behaviour model)."""
         c = self.config
-        out = {name: c.critic_lr for name in ("critic", "adv_critic", "nominal_critic") if name in self.optimisers}
+        out: dict[str, float] = {name: c.critic_lr for name in ("critic", "adv_critic", "nominal_critic")
+                                 if name in self.optimisers}
         if isinstance(c, RobustConfig) and self.nature is not None:
             out |= {name: c.adversary_lr for name in self.nature.parameter_groups() if name in self.optimisers}
         return out
