@@ -28,6 +28,7 @@ from deep.crossval import (
     CrossvalRecord,
     check_adversaries,
     check_critic,
+    e2e_setting,
     exact_robust_q,
     exploitability_bracket,
     make_game,
@@ -281,17 +282,20 @@ def test_cli_suite_e2e_runs_check_3_only(monkeypatch, tmp_path) -> None:
         raise AssertionError("checks 1-2 must not run under --suite")
 
     trained: list[tuple[str, str, str]] = []
+    budgets: list[tuple[int, dict | None]] = []
 
     class Curve:
-        def __init__(self, game, learner, family) -> None:
+        def __init__(self, game, learner, family, episodes, extra) -> None:
             trained.append((game.name, learner, family))
+            budgets.append((episodes, extra))
             self.policy = [np.full((game.n_states, a), 1.0 / a) for a in game.action_counts]
             self.final_exploitability = 0.0
 
     monkeypatch.setattr(cv, "check_adversaries", no_check)
     monkeypatch.setattr(cv, "check_critic", no_check)
     monkeypatch.setattr(cv, "train_end_to_end",
-                        lambda game, *, learner, family, **kw: Curve(game, learner, family))
+                        lambda game, *, learner, family, episodes, extra, **kw: Curve(game, learner, family,
+                                                                                     episodes, extra))
     monkeypatch.setattr(cv, "_reference_value", lambda game, spec: 0.0)
     monkeypatch.setattr("deep.crossval_cli.write_report", lambda entries, out: out / "report.md")
     parser = argparse.ArgumentParser(prog="are-ref")
@@ -304,23 +308,32 @@ def test_cli_suite_e2e_runs_check_3_only(monkeypatch, tmp_path) -> None:
     assert [r["game"] for r in records] == [g for g in E2E_SUITE for _ in range(2)]
     assert {(r["learner"], r["family"]) for r in records} == {("are_ac", "kl"), ("maddpg", "kl")}
     assert all(r["value_error"] is None for r in records) and len(trained) == 2 * len(E2E_SUITE)
+    # the zero-sum games get their own budget and config (e2e_setting), the others check 3's defaults
+    names = [g for g in E2E_SUITE for _ in range(2)]
+    for name, (episodes, extra), (_, learner, _) in zip(names, budgets, trained, strict=True):
+        assert (episodes, extra or {}) == (e2e_setting(name, learner).episodes, e2e_setting(name, learner).overrides)
+        assert (episodes > E2E_EPISODES) == name.startswith("zerosum:")
     with pytest.raises(SystemExit):
         parser.parse_args(["crossval", "--suite", "nope"])
 
 
 @pytest.mark.parametrize("name", ["random:11:2:2", "zerosum:21:2:3"])
 def test_end_to_end_bound_on_multi_state_suite_games(name: str) -> None:
-    """Property (check 3 beyond one state, issue 16): ARE-AC trained from scratch (seed 0, E2E_EPISODES × 20
-    steps, kl, γ = ρ = 0.5, rectangular: the structure whose certificate is exact) on a general-sum and a zero-sum
-    game of the held-out suite reaches a robust exploitability of at most 5 % of ΔR (measured 0.023 and 0.015;
-    with the actor step before issue 16, 4e-4 / (1 + k/250), the diagnosis game random:2024:3:2 stood at 0.39)."""
+    """Property (check 3 beyond one state, issue 16): ARE-AC trained from scratch (seed 0, the suite's own setting
+    ``e2e_setting``: E2E_EPISODES × 20 steps on the general-sum game, E2E_ZERO_SUM_EPISODES with the zero-sum
+    overrides on the zero-sum one; kl, γ = ρ = 0.5, rectangular: the structure whose certificate is exact) on a
+    general-sum and a zero-sum game of the held-out suite reaches a robust exploitability of at most 5 % of ΔR
+    (measured 0.023 and 0.015 before the zero-sum setting, docs/crossval.md; with the actor step before issue 16,
+    4e-4 / (1 + k/250), the diagnosis game random:2024:3:2 stood at 0.39)."""
     from deep.crossval import E2E_SUITE
 
     assert name in E2E_SUITE
     game = make_game(name, gamma=E2E_GAMMA)
     assert game.n_states >= 2
-    curve = train_end_to_end(game, learner="are_ac", seed=0, structure="rectangular")
-    assert curve.episodes[-1] == E2E_EPISODES
+    setting = e2e_setting(name, "are_ac")
+    curve = train_end_to_end(game, learner="are_ac", seed=0, structure="rectangular", episodes=setting.episodes,
+                             extra=setting.overrides or None)
+    assert curve.episodes[-1] == setting.episodes
     assert curve.final_exploitability <= EXPLOITABILITY_TOL * reward_range(game), curve.exploitability
 
 
@@ -355,3 +368,20 @@ def test_sequential_exploitability_bracket() -> None:
     assert off.exact and off.upper == pytest.approx(off.lower, abs=1e-8)
     with pytest.raises(ValueError):
         exploitability_bracket(game, pol, UncertaintySpec(family="kl", rho_int=None, rho_env=0.5))
+
+
+def test_e2e_setting() -> None:
+    """The suite's check-3 settings: the zerosum games get the zero-sum budget and overrides, filtered to each
+    learner's config fields (MADDPG has no nature: no nature_steps, no score_penalty); the others the defaults;
+    ``quick`` the quick budget; an unknown learner is a ValueError."""
+    from deep.crossval import E2E_ZERO_SUM_EPISODES, E2E_ZERO_SUM_OVERRIDES, QUICK_E2E_EPISODES
+
+    zs = e2e_setting("zerosum:21:2:3", "are_ac")
+    assert (zs.episodes, zs.overrides) == (E2E_ZERO_SUM_EPISODES, E2E_ZERO_SUM_OVERRIDES)
+    m = e2e_setting("zerosum:21:2:3", "maddpg")
+    assert set(m.overrides) == {"actor_magnet", "critic_lr_decay"}
+    assert e2e_setting("random:11:2:2", "are_ac").overrides == {}
+    assert e2e_setting("random:11:2:2", "are_ac").episodes == E2E_EPISODES
+    assert e2e_setting("zerosum:21:2:3", "gum", quick=True).episodes == QUICK_E2E_EPISODES
+    with pytest.raises(ValueError, match="unknown learner"):
+        e2e_setting("zerosum:21:2:3", "nope")

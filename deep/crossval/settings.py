@@ -3,6 +3,8 @@ three checks and their budgets (:mod:`deep.crossval`)."""
 
 from __future__ import annotations
 
+import dataclasses
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -76,6 +78,47 @@ biased RPS, and the diagnosis of ``docs/crossval.md`` used random:2024:3:2 (a se
 E2E_SUITE_ZERO_SUM = ("zerosum:21:2:3", "zerosum:22:3:2", "zerosum:23:4:3", "zerosum:24:5:2", "zerosum:25:6:3")
 """The held-out suite's zero-sum games (``zerosum:SEED:S:A``: ``games.make("random", …, zero_sum=True)``,
 R_2 = −R_1); seeds fixed here, none used for tuning."""
+E2E_ZERO_SUM_EPISODES = 500
+"""Check 3's budget on the ``zerosum:…`` games (:func:`e2e_setting`)."""
+E2E_ZERO_SUM_OVERRIDES: dict[str, Any] = {
+    "actor_magnet": 1.0, "score_penalty": 1.0, "nature_steps": 3, "critic_lr_decay": 250.0,
+}
+"""Check 3's config on the two-player zero-sum ``zerosum:…`` games, on top of :data:`E2E_OVERRIDES` (issue 16;
+tuned on the non-suite games zerosum:31:4:3, 32:6:3, 33:6:3 and 34:5:3, ``docs/crossval.md``): on a multi-state
+zero-sum game simultaneous gradient play circles a mixed equilibrium, so each actor is pulled toward its policy
+average (``actor_magnet``, magnetic mirror descent, whose last-iterate guarantee is for two-player zero-sum games:
+Sokota et al. 2023); the critics and nature are put on the faster timescale — three nature steps per update round
+(``nature_steps``) and the critics' and nature's rates decayed as 1/√(1 + k/250) against the actor's
+1/(1 + k/250) (``critic_lr_decay``, Borkar 1997) — because with constant rates their mini-batch noise left the
+learned critic 0.05–0.06 ΔR and the interaction worst case 0.04–0.09 ΔR off at the end, a floor under the
+certified policy; nature's scores are held at O(1) more firmly (``score_penalty`` 1.0). Fields a learner does
+not have are skipped (MADDPG keeps ``actor_magnet`` and ``critic_lr_decay``)."""
+
+
+@dataclass(frozen=True)
+class E2ESetting:
+    """Check 3's budget and config overrides (on top of :data:`E2E_OVERRIDES`) for one game of the suite."""
+
+    episodes: int
+    overrides: dict[str, Any]
+
+
+def e2e_setting(name: str, learner: str, *, quick: bool = False) -> E2ESetting:
+    """The check-3 setting of the suite's game ``name`` (a :func:`make_game` name) for ``learner``: the
+    ``zerosum:…`` games get :data:`E2E_ZERO_SUM_EPISODES` and :data:`E2E_ZERO_SUM_OVERRIDES` (the fields of the
+    learner's config only), every other game :data:`E2E_EPISODES` and no overrides; ``quick``:
+    :data:`QUICK_E2E_EPISODES` with the same overrides."""
+    from deep.algorithms import LEARNERS as LEARNER_CLASSES
+
+    if learner not in LEARNER_CLASSES:
+        raise ValueError(f"unknown learner {learner!r}: expected one of {', '.join(LEARNER_CLASSES)}")
+    zero_sum = name.split(":")[0] == "zerosum"
+    fields = {f.name for f in dataclasses.fields(LEARNER_CLASSES[learner].config_class)}
+    over = {k: v for k, v in E2E_ZERO_SUM_OVERRIDES.items() if k in fields} if zero_sum else {}
+    episodes = QUICK_E2E_EPISODES if quick else (E2E_ZERO_SUM_EPISODES if zero_sum else E2E_EPISODES)
+    return E2ESetting(episodes, over)
+
+
 E2E_SUITE = E2E_SUITE_GENERAL + E2E_SUITE_ZERO_SUM + ("two_state", "pursuit")
 """``are-ref crossval --suite e2e``: check 3 (kl, ARE-AC and MADDPG) on the multi-state games above, two_state and
 pursuit (width = height = 2)."""

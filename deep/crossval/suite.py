@@ -27,14 +27,13 @@ from deep.crossval.checks import (
 from deep.crossval.exact import mu_value
 from deep.crossval.settings import (
     DEFAULT_GAMES,
-    E2E_EPISODES,
     E2E_GAMMA,
     E2E_RHO,
     LEARNERS,
-    QUICK_E2E_EPISODES,
     ROBUST_LEARNERS,
     SUITE_BUDGETS,
     SUITE_FAMILIES,
+    e2e_setting,
     learner_structure,
     make_game,
     reward_range,
@@ -119,7 +118,8 @@ def run_crossval(
     checks12: bool = True,
 ) -> list[CrossvalRecord]:
     """Run the suite: for every (game, family, learner), checks 1–2 (robust learners, ρ = :data:`RHO`, the game's
-    own γ) and check 3 (γ = :data:`E2E_GAMMA`, ρ = :data:`E2E_RHO`, :data:`E2E_EPISODES` episodes), the learned
+    own γ) and check 3 (γ = :data:`E2E_GAMMA`, ρ = :data:`E2E_RHO`, the budget and config of
+    :func:`~deep.crossval.settings.e2e_setting`: :data:`E2E_EPISODES` episodes, more on ``zerosum:…``), the learned
     policy saved under ``out_dir``. ``quick`` shrinks the budgets (``make demo``). ``entries``, if given, receives
     the full :class:`SuiteEntry` of each record (for the report). ``progress``: a bar on stderr — True always,
     False never, None when stderr is a terminal (:func:`are_ref.cli_args.progress_bar`).
@@ -137,7 +137,6 @@ def run_crossval(
         if lr not in LEARNERS:
             raise ValueError(f"unknown learner {lr!r}: expected one of {', '.join(LEARNERS)}")
     out = Path(out_dir)
-    episodes = QUICK_E2E_EPISODES if quick else E2E_EPISODES
     jobs = [(g, f, lr) for g in games for f in families for lr in learners]
     records: list[CrossvalRecord] = []
     rng = np.random.default_rng(seed)
@@ -160,8 +159,9 @@ def run_crossval(
                                        structure=structure))
         e2e_game = make_game(gname, gamma=E2E_GAMMA)
         e2e_spec = spec_for(lname, family, E2E_RHO, structure)
-        curve = train_end_to_end(e2e_game, learner=lname, family=family, rho=E2E_RHO, seed=seed, episodes=episodes,
-                                 structure=structure)
+        setting = e2e_setting(gname, lname, quick=quick)
+        curve = train_end_to_end(e2e_game, learner=lname, family=family, rho=E2E_RHO, seed=seed,
+                                 episodes=setting.episodes, structure=structure, extra=setting.overrides or None)
         key = (gname, family, e2e_spec.label())
         if key not in refs:
             refs[key] = _reference_value(e2e_game, e2e_spec)
