@@ -14,7 +14,10 @@ the environment-robust game of :mod:`tabular.pure_enumeration`. :func:`pure_sear
    improve takes its exact best response, or with probability ``noise`` a single improving switch at a random
    state; a walker that revisits a profile restarts from a fresh random one; a sweep with no change is certified;
 3. when no pure ARE is found, also certifies the uniform profile (a mixed ARE wherever f is flat there, e.g.
-   games symmetric under relabelling actions, such as matching pennies) and returns the least exploitable.
+   games symmetric under relabelling actions, such as matching pennies);
+4. where the enumeration certified that no pure ARE exists, runs :func:`tabular.mixed_search.mixed_search`: the
+   two-pair (vertex-type) mixed AREs, the generic kind (exhaustively under ``rectangular``, see that module), and
+   returns a certified one as ``mixed_equilibrium``, else the least exploitable profile seen.
 
 Whatever it returns is certified by :func:`tabular.exploitability.robust_exploitability`. Outside the reduction
 (e.g. ``sequential``) it falls back to round-robin pure best-response dynamics with restarts
@@ -34,6 +37,7 @@ from are_ref.game import Game
 from are_ref.spec import UncertaintySpec
 from tabular.best_response import best_response_arrays
 from tabular.exploitability import ExploitabilityResult, robust_exploitability
+from tabular.mixed_search import MixedSearchResult, mixed_search
 from tabular.pure_enumeration import (
     check_pure_reduction,
     enumerate_pure,
@@ -62,9 +66,10 @@ class PureSearchResult:
     certificate : ExploitabilityResult | None     its certificate (None when nothing was certified).
     converged : bool                              certified and total ≤ tol.
     status : "pure_equilibrium" | "mixed_equilibrium" | "no_pure_equilibrium" | "undecided"
-        a certified pure ARE; a certified mixed one (the uniform profile); every pure profile certified to have
-        robust exploitability > tol (and the uniform profile is no ARE; a mixed ARE may exist elsewhere, see
-        the module docstring); not decided (the search found none, which proves nothing).
+        a certified pure ARE; a certified mixed one (the uniform profile, or one the mixed search found); every
+        pure profile certified to have robust exploitability > tol, the uniform profile no ARE and no two-pair mixed
+        ARE found (``mixed`` says whether that search was exhaustive; a mixed ARE with more mixing pairs is not
+        excluded); not decided (the search found none, which proves nothing).
     profiles : int                                Π_i A_i^S, the pure profiles.
     enumerated : bool                             the enumeration covered them all.
     margin : float                                with ``no_pure_equilibrium``: every pure profile's robust
@@ -72,6 +77,7 @@ class PureSearchResult:
     rounds : int                                  sweeps of the search (0 when the enumeration decided).
     starts : int                                  walkers started (restarts included).
     message : str
+    mixed : MixedSearchResult | None              the mixed search (step 4), where it ran.
     """
 
     policy: list[Array]
@@ -84,6 +90,7 @@ class PureSearchResult:
     rounds: int
     starts: int
     message: str
+    mixed: MixedSearchResult | None = None
 
 
 @dataclass(frozen=True)
@@ -302,8 +309,15 @@ def pure_search(
         if cert_c.total < cert_u.total:
             policy, cert = candidate, cert_c
     decided = en.status == "no_pure_equilibrium"
+    mixed = None
+    if decided:
+        mixed = mixed_search(game, spec, tol=tol, time_limit=max(1.0, time_limit - (time.process_time() - c0)))
+        if mixed.found and mixed.policy is not None and mixed.certificate is not None:
+            return PureSearchResult(mixed.policy, mixed.certificate, True, "mixed_equilibrium", en.profiles, True,
+                                    np.inf, sweeps, starts, f"perturb_own with kl: {why}; {mixed.message}.", mixed)
+    tail = "" if mixed is None else f"; {mixed.message}"
     return PureSearchResult(policy, cert, False, "no_pure_equilibrium" if decided else "undecided", en.profiles,
                             decided, en.margin if decided else np.inf, sweeps, starts,
                             f"perturb_own with kl: {why}; the uniform profile is no ARE either "
-                            f"(exploitability {cert_u.total:.3g}); the least exploitable of it and the "
-                            f"least-refuted pure profile is returned.")
+                            f"(exploitability {cert_u.total:.3g}){tail}; the least exploitable of it and the "
+                            f"least-refuted pure profile is returned.", mixed)
