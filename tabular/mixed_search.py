@@ -41,13 +41,17 @@ outside F) become linear inequalities in t, an interval. :func:`mixed_search` ap
 corners of every pattern (batched over all pure profiles), then branches on t (clamped evaluations at the
 midpoint of what is left) until the interval shrinks to the tie's root, for i and for j; the third agent's
 values lie in the box of its corner values (the same monotonicity argument) and prune too. Each root t* gives the
-other agent's weight by solving V_i^π(s′) = t* (:func:`tabular.evaluate.robust_evaluate`, bracketed by t0, t1);
-every candidate goes to :func:`tabular.exploitability.robust_exploitability`, which alone certifies.
+other agent's weight y by Brent's method on the fixed-point condition (T_π V)(s′) = t* at the clamped values V
+(:func:`are_ref.operators.evaluate`, the structure's own operator; y = 0 and 1 are the corners, which bracket t*);
+a candidate is dropped when one certified improvement step refutes it, and otherwise goes to
+:func:`tabular.exploitability.robust_exploitability`, which alone certifies.
 
 **What is exhaustive.** Under ``rectangular`` the search covers *every* profile with exactly two mixing pairs of
-two different agents at two different states, support size 2 (every action pair for A = 3), the rest pure: a
-mixed ARE of that form satisfies every inequality used, so it is found (up to the floating-point slack of the
-bounds). It does not cover three or more mixing pairs (square systems again, so such AREs are not excluded on an
+two different agents at two different states, support size 2 (every action pair for A = 3), the rest pure: an
+exact mixed ARE of that form (robust exploitability 0: the ties hold exactly, the pure actions' gains are ≤ tol)
+satisfies every inequality used, so it is found (up to the floating-point slack of the bounds, which carries each
+evaluation's certified error). Near-ARE profiles whose ties fail by O(tol) are not searched for. It does not
+cover three or more mixing pairs (square systems again, so such AREs are not excluded on an
 open set of games), support size 3, or the non-generic patterns of point 1. Under ``pooled`` the stage payoff is
 convex too (a max over the budget's multiplier λ of convex functions), but at a pure-ν state flatness needs the
 rows' multipliers to agree as well (Φ_a(λ) − λρ_env maximised at one λ* for every a ∈ F), two equations per
@@ -55,6 +59,11 @@ mixing pair against one unknown: with the environment on, generic pooled games h
 where nature's environment answer sits at its vertex (λ* = 0). The pooled mixed value at s′ can lie below the
 rectangular corners (one row may take the whole budget), so point 3 does not hold: the pooled search uses the
 same bracket and is *not* exhaustive there.
+
+**Cost.** Every pure profile's values for every agent (Π_i A_i^S of them, ``max_profiles``), then the corner bounds
+(vectorised per pattern) and the branching (batched by agent and clamped state). Measured (CPU, 2-core machine
+under load): N = 3, S = 5, A = 2 (32 768 profiles, 491 520 candidates) 8–19 s; N = 2, S = 5, A = 3 (59 049
+profiles) ≈ 25 s; N = 3, S = 4 about 1–11 s; smaller games well under a second.
 """
 
 from __future__ import annotations
@@ -369,7 +378,7 @@ def mixed_search(
     *,
     tol: float = 1e-6,
     time_limit: float = 30.0,
-    max_profiles: int = 40_000,
+    max_profiles: int = 60_000,
 ) -> MixedSearchResult:
     """Search the two-pair mixed AREs of a perturb_own/kl game (module docstring): every pattern (i, s, F_i),
     (j, s′, F_j) with i ≠ j, s ≠ s′, |F| = 2, and every pure assignment of the other (agent, state) entries.
@@ -505,6 +514,8 @@ def mixed_search(
     best: tuple[float, list[Array], ExploitabilityResult] | None = None
     for n_, (i, j, s, s2, F, G, base, _) in enumerate(surv):
         for r in range(len(base)):
+            if len(roots[n_][r]) > 2 or len(roots_j[n_][r]) > 2:
+                complete = False  # more than two roots on a side: only the first two are tried
             for ti, tj in itertools.product(roots[n_][r][:2], roots_j[n_][r][:2]):
                 if time.process_time() > deadline:
                     complete = False
