@@ -175,6 +175,10 @@ def test_random_game_without_pure_are_has_a_certified_mixed_one() -> None:
     assert robust_exploitability(g, ps.policy, spec, eps=1e-10, tol=1e-12).total <= tol
     res = solve_are(g, spec, tol=tol)
     assert res.converged and res.existence == "mixed_equilibrium"
+    # under pooled the same profile is no ARE: flatness there also needs the two rows' budget multipliers to agree
+    # (module docstring), which the rectangular tie does not give
+    pooled = robust_exploitability(g, ps.policy, _spec("pooled"), eps=1e-10, tol=1e-12)
+    assert pooled.certified and pooled.total > 100 * tol
 
 
 @pytest.mark.parametrize(("params", "structure"), [
