@@ -18,8 +18,10 @@ equal on the support, V = value, the pooled budget's complementarity), with its 
 weight leaves, the best improving action joins) up to ``repairs`` times. Every candidate goes to
 :func:`tabular.exploitability.robust_exploitability` at ε = tol/100, which alone decides.
 
-On entropy/pooled 871712 (``benchmarks/bench_are.py``'s case; every tracing path lost) 40 rounds and one repair
-certify an ARE in which every agent mixes at every state (tested, ``tests/test_pooled_existence.py``).
+On entropy/pooled 871712 (``benchmarks/bench_are.py``'s case; every tracing path lost) 10 rounds and 4 exact systems
+(two best-response restarts) certify an ARE in which every agent mixes at every state (tested,
+``tests/test_pooled_existence.py``). It is not wired into :func:`tabular.are.solve_are` (``docs/tabular.md`` says
+where it would go and what it does on other pooled games).
 """
 
 from __future__ import annotations
