@@ -19,7 +19,7 @@ weight leaves, the best improving action joins) up to ``repairs`` times. Every c
 :func:`tabular.exploitability.robust_exploitability` at ε = tol/100, which alone decides.
 
 On entropy/pooled 871712 (``benchmarks/bench_are.py``'s case; every tracing path lost) 10 rounds and 4 exact systems
-(two best-response restarts) certify an ARE in which every agent mixes at every state (tested,
+(repairs and best-response restarts included) certify an ARE in which every agent mixes at every state (tested,
 ``tests/test_pooled_existence.py``). It is not wired into :func:`tabular.are.solve_are` (``docs/tabular.md`` says
 where it would go and what it does on other pooled games).
 """
