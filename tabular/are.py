@@ -62,6 +62,7 @@ certificate exceeds ``tol`` (environment on) → tracing; otherwise → tracing 
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
@@ -76,6 +77,7 @@ from tabular.best_response import best_response_arrays
 from tabular.continuation import tangent
 from tabular.evaluate import evaluate_arrays
 from tabular.exploitability import ExploitabilityResult, robust_exploitability
+from tabular.fictitious_play import fictitious_play, tighten_profile
 from tabular.pure_search import pure_search
 from tabular.tracing import solve_tracing, tracing_applies
 
@@ -513,9 +515,31 @@ def _tighten(
     return pols, True, its
 
 
+_FP_ROUNDS = 10
+"""Fictitious-play rounds of the pooled fallback (:func:`_tracing`; 10 certify entropy/pooled 871712 after its
+tightening, ``docs/tabular.md``)."""
+_FP_TIME = 15.0
+"""CPU seconds of the pooled fallback (fictitious play, then its tightening; after the paths' 40 s, so the call
+stays under the benchmark's 60 s)."""
+
+
 def _tracing(game: Game, spec: UncertaintySpec, tol: float, max_iter: int, seed: int) -> AREResult:
-    """The smoothed tracing homotopy of :mod:`tabular.tracing`, certified here as every method is."""
+    """The smoothed tracing homotopy of :mod:`tabular.tracing`, certified here as every method is. Under
+    ``pooled``, where no path certifies, fictitious play of the exact robust best responses and the exact
+    tightening of its average (:mod:`tabular.fictitious_play`): the pooled stage payoff is a maximum over the
+    budget's multiplier of concave functions of the own mix, so a path can end at first-order points that are not
+    best responses, while fictitious play's responses are global in the multiplier (``docs/tabular.md``)."""
     tr = solve_tracing(game, spec, tol=tol, max_iter=max_iter, seed=seed)
+    if not tr.converged and spec.structure == "pooled" and spec.rho_int is not None:
+        start = time.process_time()
+        fp = fictitious_play(game, spec, _FP_ROUNDS, time_limit=0.5 * _FP_TIME)
+        left = max(_FP_TIME - (time.process_time() - start), 1.0)
+        tp = tighten_profile(game, spec, fp.policy, fp.responses, tol, cpu_budget=left)
+        if tp.converged:
+            return _result(game, spec, tp.policy, tol, tr.iterations + len(fp.gaps), "tracing",
+                           f"{tr.message} Then {len(fp.gaps)} rounds of fictitious play of the exact robust best "
+                           f"responses and {tp.systems} exact system(s) on their supports: certified.",
+                           tp.certificate)
     pure = tr.converged and tr.pure_status == "pure_equilibrium"
     res = _result(game, spec, tr.policy, tol, tr.iterations, "pure_search" if pure else "tracing", tr.message,
                   tr.certificate)

@@ -20,8 +20,8 @@ weight leaves, the best improving action joins) up to ``repairs`` times. Every c
 
 On entropy/pooled 871712 (``benchmarks/bench_are.py``'s case; every tracing path lost) 10 rounds and 4 exact systems
 (repairs and best-response restarts included) certify an ARE in which every agent mixes at every state (tested,
-``tests/test_pooled_existence.py``). It is not wired into :func:`tabular.are.solve_are` (``docs/tabular.md`` says
-where it would go and what it does on other pooled games).
+``tests/test_pooled_existence.py``). :func:`tabular.are.solve_are` runs both under ``pooled`` where every tracing
+path failed (``docs/tabular.md``).
 """
 
 from __future__ import annotations
@@ -81,11 +81,17 @@ class TightenResult:
     systems: int
 
 
-def fictitious_play(game: Game, spec: UncertaintySpec, rounds: int, *, eps: float = 1e-7) -> FictitiousPlayResult:
+def fictitious_play(game: Game, spec: UncertaintySpec, rounds: int, *, eps: float = 1e-7,
+                    time_limit: float | None = None) -> FictitiousPlayResult:
     """``rounds`` rounds of fictitious play of exact robust best responses from the uniform profile (module
     docstring). Every contracting structure (not ``sequential``, whose best response is a search).
+    ``time_limit``: CPU seconds (``time.process_time``); no round starts after it is spent (at least one runs), and
+    ``gaps`` then has the rounds that ran.
 
-    Raises ValueError for rounds < 1, eps ≤ 0 or the sequential structure."""
+    Raises ValueError for rounds < 1, eps ≤ 0, a time_limit ≤ 0 or the sequential structure."""
+    if time_limit is not None and not (time_limit > 0 and np.isfinite(time_limit)):
+        raise ValueError(f"time_limit: needs a finite number > 0 or None, got {time_limit!r}")
+    deadline = None if time_limit is None else time.process_time() + time_limit
     if isinstance(rounds, bool) or not isinstance(rounds, int) or rounds < 1:
         raise ValueError(f"rounds: needs an int >= 1, got {rounds!r}")
     if not (eps > 0 and np.isfinite(eps)):
@@ -96,6 +102,9 @@ def fictitious_play(game: Game, spec: UncertaintySpec, rounds: int, *, eps: floa
     gaps = np.empty((rounds, game.n_agents))
     brs: list[Array] = []
     for k in range(rounds):
+        if k > 0 and deadline is not None and time.process_time() > deadline:
+            gaps = gaps[:k]
+            break
         res = [robust_best_response(game, pol, i, spec, eps=eps) for i in range(game.n_agents)]
         brs = [np.asarray(r.policy, dtype=np.float64) for r in res]
         for i, r in enumerate(res):

@@ -78,3 +78,28 @@ def test_the_inputs_are_checked() -> None:
     with pytest.raises(ValueError, match="perturb_own"):
         tighten_profile(g, UncertaintySpec("entropy", rho_int=0.1, rho_env=0.5, structure="pooled",
                                            perturb_own=True), pol, pol, 1e-5)
+
+
+def test_solve_are_certifies_871712_through_the_pooled_fallback() -> None:
+    """``solve_are`` (``auto`` → tracing): every tracing path of 871712 is lost, and the pooled fallback
+    (fictitious play, then the tightening) returns a certified ARE, said in the message; the certificate is
+    recomputed independently at the default ε."""
+    from tabular import solve_are
+
+    g, spec = CASE.game(), CASE.spec()
+    tol = tolerance(g)
+    res = solve_are(g, spec, tol=tol)
+    assert res.converged and res.exploitability.total <= tol, res.message
+    assert "fictitious play" in res.message
+    again = robust_exploitability(g, res.policy, spec)
+    assert again.certified and again.total <= tol
+    assert min(float(np.max(p, axis=1).min()) for p in res.policy) < 0.99  # a mixed ARE
+
+
+def test_fictitious_play_time_limit() -> None:
+    """Fictitious play stops starting rounds once its CPU time is spent (at least one round runs)."""
+    g, spec = CASE.game(), CASE.spec()
+    fp = fictitious_play(g, spec, 50, time_limit=1e-6)
+    assert fp.gaps.shape == (1, g.n_agents)
+    with pytest.raises(ValueError, match="time_limit"):
+        fictitious_play(g, spec, 2, time_limit=0.0)
