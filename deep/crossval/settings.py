@@ -78,8 +78,10 @@ biased RPS, and the diagnosis of ``docs/crossval.md`` used random:2024:3:2 (a se
 E2E_SUITE_ZERO_SUM = ("zerosum:21:2:3", "zerosum:22:3:2", "zerosum:23:4:3", "zerosum:24:5:2", "zerosum:25:6:3")
 """The held-out suite's zero-sum games (``zerosum:SEED:S:A``: ``games.make("random", …, zero_sum=True)``,
 R_2 = −R_1); seeds fixed here, none used for tuning."""
-E2E_ZERO_SUM_EPISODES = 500
-"""Check 3's budget on the ``zerosum:…`` games (:func:`e2e_setting`)."""
+E2E_ZERO_SUM_EPISODES = 1000
+"""Check 3's budget on the ``zerosum:…`` games (:func:`e2e_setting`): chosen on the tuning games, where with
+:data:`E2E_ZERO_SUM_OVERRIDES` the worst row is 0.059 ΔR at 500 episodes, 0.042 at 750 and 0.030 at 1,000
+(``docs/crossval.md``)."""
 E2E_ZERO_SUM_OVERRIDES: dict[str, Any] = {
     "actor_magnet": 1.0, "score_penalty": 1.0, "nature_steps": 3, "critic_lr_decay": 250.0,
 }
