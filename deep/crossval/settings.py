@@ -80,8 +80,8 @@ E2E_SUITE_ZERO_SUM = ("zerosum:21:2:3", "zerosum:22:3:2", "zerosum:23:4:3", "zer
 R_2 = −R_1); seeds fixed here, none used for tuning."""
 E2E_ZERO_SUM_EPISODES = 1000
 """Check 3's budget on the ``zerosum:…`` games (:func:`e2e_setting`): chosen on the tuning games, where with
-:data:`E2E_ZERO_SUM_OVERRIDES` the worst row is 0.059 ΔR at 500 episodes, 0.042 at 750 and 0.030 at 1,000
-(``docs/crossval.md``)."""
+:data:`E2E_ZERO_SUM_OVERRIDES` the worst of seven rows is 0.059 ΔR at 500 episodes (zerosum:33:6:3 seed 1); run
+on to 1,000, that game's two seeds are at most 0.042 at 750 and 0.030 at 1,000 (``docs/crossval.md``)."""
 E2E_ZERO_SUM_OVERRIDES: dict[str, Any] = {
     "actor_magnet": 1.0, "score_penalty": 1.0, "nature_steps": 3, "critic_lr_decay": 250.0,
 }
