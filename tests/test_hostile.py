@@ -314,7 +314,14 @@ def test_a_run_folder_made_read_only_mid_run_is_a_fault(tmp_path: Path, monkeypa
 def _start(argv: list[str], cwd: Path) -> subprocess.Popen[bytes]:
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
     return subprocess.Popen([sys.executable, "-m", "are_ref.cli", *argv], cwd=cwd, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, preexec_fn=default_sigint)
+
+
+def default_sigint() -> None:
+    """In the child before exec: SIGINT back to its default, so that Python installs its KeyboardInterrupt handler
+    even where the test process runs with SIGINT ignored (as a pytest-xdist worker can: an ignored signal is
+    inherited across exec, and the Ctrl-C tests would then time out)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def _collect(stream: Any, into: list[bytes]) -> threading.Thread:

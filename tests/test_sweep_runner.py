@@ -38,6 +38,12 @@ from deep.sweep.worker import RunFolderError
 
 ray = pytest.importorskip("ray")
 
+
+def default_sigint() -> None:
+    """In the child before exec: SIGINT back to its default (a pytest-xdist worker may run with it ignored, and an
+    ignored signal is inherited across exec, so the interrupted sweep would never see its Ctrl-C)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
 ROOT = Path(__file__).resolve().parents[1]
 FAKE = "deep.sweep.testing:fake_run"
 SMOKE = ROOT / "configs" / "smoke.toml"
@@ -216,7 +222,8 @@ def test_interrupted_sweep_resumes(local_ray: None, tmp_path: Path) -> None:
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     cmd = [sys.executable, "-m", "deep.sweep", "sweep", str(cfg_file), "--out", str(out), "--run-fn", FAKE,
            "--no-progress", "--num-cpus", "2"]  # fmt: skip
-    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            preexec_fn=default_sigint)
     try:
         deadline = time.monotonic() + 90
         while time.monotonic() < deadline:
