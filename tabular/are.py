@@ -530,6 +530,7 @@ def _tracing(game: Game, spec: UncertaintySpec, tol: float, max_iter: int, seed:
     budget's multiplier of concave functions of the own mix, so a path can end at first-order points that are not
     best responses, while fictitious play's responses are global in the multiplier (``docs/tabular.md``)."""
     tr = solve_tracing(game, spec, tol=tol, max_iter=max_iter, seed=seed)
+    message = tr.message
     if not tr.converged and spec.structure == "pooled" and spec.rho_int is not None:
         start = time.process_time()
         fp = fictitious_play(game, spec, _FP_ROUNDS, time_limit=0.5 * _FP_TIME)
@@ -540,8 +541,10 @@ def _tracing(game: Game, spec: UncertaintySpec, tol: float, max_iter: int, seed:
                            f"{tr.message} Then {len(fp.gaps)} rounds of fictitious play of the exact robust best "
                            f"responses and {tp.systems} exact system(s) on their supports: certified.",
                            tp.certificate)
+        message = (f"{tr.message} The pooled fallback ({len(fp.gaps)} rounds of fictitious play, {tp.systems} exact "
+                   f"system(s)) did not certify either (robust exploitability {tp.certificate.total:.3g}).")
     pure = tr.converged and tr.pure_status == "pure_equilibrium"
-    res = _result(game, spec, tr.policy, tol, tr.iterations, "pure_search" if pure else "tracing", tr.message,
+    res = _result(game, spec, tr.policy, tol, tr.iterations, "pure_search" if pure else "tracing", message,
                   tr.certificate)
     if pure:
         return replace(res, existence="pure_equilibrium")
